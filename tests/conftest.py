@@ -13,6 +13,8 @@ SHARED_YCB = REPO.parent / "shared" / "ycb_models"
 if str(TESTS) not in sys.path:
     sys.path.insert(0, str(TESTS))
 
+from browser import chromium  # noqa: E402,F401  (the headless-Chromium fixture of the browser tests)
+
 
 def ycb_mesh(name: str) -> Path:
     """A real YCB mesh from ../shared/ycb_models (metres); skips the test when it is absent."""
