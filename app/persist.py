@@ -1,0 +1,210 @@
+"""Saving, loading, exporting and autosaving the authoring state (files only, no viser).
+
+- ``save_validated``: the keypoint set is validated first; an invalid set is refused with every problem
+  named. Writing goes through ``keypoint_set.save`` (atomic, the previous file kept as ``<name>.bak``).
+- ``load_validated``: ``keypoint_set.load``, every problem named with its JSON path.
+- ``load_draft``: the file the autosave wrote while the set was still incomplete (fewer than 4 keypoints,
+  a graph not yet connected): well-formed, not yet valid. Format errors are still refused.
+- :class:`Autosaver`: every edit is written to the file within ``delay_s`` (debounced, default 0.25 s),
+  valid or not, so that a closed tab or a killed server loses at most the last edit. A valid set is saved
+  with ``keypoint_set.save``; an incomplete one the same way (atomic, ``.bak`` kept) but without the
+  validation it cannot pass yet, and ``kppaf validate`` names what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+from pydantic import Field, ValidationError, model_validator
+
+from kppaf_core import keypoint_set as kps
+from kppaf_core.atomic import atomic_open, atomic_write_text
+from kppaf_core.mesh import LoadedMesh
+
+from kppaf_app.state import AuthoringState
+
+log = logging.getLogger(__name__)
+
+
+class _Draft(kps.KeypointSet):
+    """The keypoint-set format without the checks an incomplete set cannot pass yet (at least 4 keypoints,
+    a connected graph without duplicates); everything else (types, ranges, symmetries) is checked."""
+
+    keypoints: list[kps.Keypoint] = Field(min_length=0)
+
+    @model_validator(mode="after")
+    def _graph_is_valid(self) -> "_Draft":  # overrides the parent's check of the same name
+        k = len(self.keypoints)
+        for e, (a, b) in enumerate(self.edges):
+            for side, idx in enumerate((a, b)):
+                if not 0 <= idx < k:
+                    raise ValueError(f"edges[{e}][{side}]: keypoint index {idx} out of range ({k} keypoints)")
+        return self
+
+
+def mesh_ref(loaded: LoadedMesh, keypoint_file: Path | None) -> kps.MeshRef:
+    """How a keypoint set saved at ``keypoint_file`` names its mesh: relative to the set's folder."""
+    if keypoint_file is None:
+        file = loaded.path.name
+    else:
+        file = Path(os.path.relpath(loaded.path.resolve(), Path(keypoint_file).resolve().parent)).as_posix()
+    return kps.MeshRef(file=file, sha256=loaded.sha256, units=loaded.file_units)
+
+
+def save_validated(state: AuthoringState, path: Path | str, loaded: LoadedMesh) -> Path:
+    """Validate and save; raises ``KeypointSetError`` (naming ``path`` and every problem) when invalid."""
+    path = Path(path)
+    try:
+        ks = state.to_keypoint_set(mesh_ref(loaded, path))
+    except kps.KeypointSetError as err:
+        raise kps.KeypointSetError(path, err.problems) from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    kps.save(ks, path)
+    return path
+
+
+def save_draft(state: AuthoringState, path: Path | str, loaded: LoadedMesh) -> tuple[Path, list[str]]:
+    """Save whatever the state holds: validated when it is valid, else as a draft (atomic, ``.bak`` kept).
+    Returns the path and the problems that keep it from being valid (empty when valid)."""
+    path = Path(path)
+    data = state.to_data(mesh_ref(loaded, path))
+    ks, problems = kps.validate_data(data)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if ks is not None:
+        kps.save(ks, path, touch=False)
+        return path, []
+    if path.exists():
+        with atomic_open(kps.backup_path(path), "wb") as f, open(path, "rb") as old:
+            shutil.copyfileobj(old, f)
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+    return path, problems
+
+
+def load_validated(path: Path | str) -> kps.KeypointSet:
+    """``keypoint_set.load``: raises ``KeypointSetError`` naming the file and every problem."""
+    return kps.load(path)
+
+
+def load_draft(path: Path | str) -> tuple[dict[str, Any], list[str]]:
+    """A keypoint-set file that may still be incomplete: its data and the problems that keep it from being
+    valid. Raises ``KeypointSetError`` when it is not even a well-formed draft (not JSON, wrong types ...)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise kps.KeypointSetError(path, ["file not found"]) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise kps.KeypointSetError(path, [f"cannot read: {err}"]) from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise kps.KeypointSetError(path, [f"not valid JSON: {err.msg} at line {err.lineno} column {err.colno}"]) from None
+    ks, problems = kps.validate_data(data)
+    if ks is not None:
+        return ks.model_dump(mode="json"), []
+    try:
+        draft = _Draft.model_validate(data)
+    except ValidationError as err:
+        # Report the full list (with JSON paths) as validation found it.
+        raise kps.KeypointSetError(path, problems or [str(err)]) from None
+    return draft.model_dump(mode="json"), problems
+
+
+def export_files(state: AuthoringState, loaded: LoadedMesh, folder: Path | str, stem: str) -> list[Path]:
+    """Write the BOP ``models_info.json`` entry (symmetries, diameter, bounds) and the COCO-keypoints
+    category (names, 1-based skeleton) of the current, validated set into ``folder``.
+
+    Files: ``<stem>_models_info.json`` and ``<stem>_coco.json``. Raises ``KeypointSetError`` when the set is
+    invalid, ``ValueError`` when the BOP entry has no object id.
+    """
+    from kppaf_core.export import export
+
+    folder = Path(folder)
+    ks = state.to_keypoint_set(mesh_ref(loaded, folder / f"{stem}.json"))
+    if ks.object.obj_id is None:
+        raise ValueError("the BOP export needs the object's BOP id: set 'BOP object id' (object.obj_id) first")
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt, suffix in (("bop", "models_info"), ("coco", "coco")):
+        (text,) = export(ks, fmt, vertices_mm=loaded.vertices_mm).values()
+        out = folder / f"{stem}_{suffix}.json"
+        atomic_write_text(out, text)
+        written.append(out)
+    return written
+
+
+class Autosaver:
+    """Writes the state to ``path`` after every change, at most ``delay_s`` later (edits within the delay
+    are written together). A background thread does the writing; ``flush`` writes now and waits.
+
+    With ``saved`` the state's current document is taken to be what the file already holds (it was just
+    loaded from it), so nothing is written until the first edit.
+
+    ``last_problems`` holds what kept the last write from being a valid set (empty when it was valid),
+    ``last_error`` the error of a failed write (the next change retries).
+    """
+
+    def __init__(self, state: AuthoringState, path: Path | str, loaded: LoadedMesh, *, delay_s: float = 0.25,
+                 saved: bool = False, on_write: Callable[[], None] | None = None):
+        if not 0 <= delay_s <= 1.0:
+            raise ValueError(f"delay_s should be in [0, 1] (edits must reach the file within a second), got {delay_s}")
+        self.state = state
+        self.path = Path(path)
+        self.loaded = loaded
+        self.delay_s = float(delay_s)
+        # The Document last written (documents are immutable); ``saved``: the current one is the file's.
+        self._saved_doc: object = state.doc if saved else None
+        self.on_write = on_write  # called after every write attempt (e.g. to refresh a status line)
+        self.saves = 0
+        self.last_problems: list[str] = []
+        self.last_error: str | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._write_lock = threading.Lock()
+        self._unsubscribe = state.subscribe(lambda _rev: self._wake.set())
+        self._thread = threading.Thread(target=self._run, name="kppaf-autosave", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait()
+            if self._stop.is_set():
+                break
+            # Debounce: edits arriving within the delay are written together.
+            self._stop.wait(self.delay_s)
+            self._wake.clear()
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the current state now if it changed since the last write."""
+        with self._write_lock:
+            doc = self.state.doc
+            if doc is self._saved_doc:
+                return  # selection changes bump the revision but are not saved
+            try:
+                _, self.last_problems = save_draft(self.state, self.path, self.loaded)
+                self.last_error = None
+                self._saved_doc = doc
+                self.saves += 1
+            except Exception as err:  # keep the editor running; the next change tries again
+                self.last_error = f"{type(err).__name__}: {err}"
+                log.exception("autosave to %s failed", self.path)
+        if self.on_write is not None:
+            try:
+                self.on_write()
+            except Exception:
+                log.exception("autosave callback failed")
+
+    def close(self) -> None:
+        """Write what is pending and stop the thread."""
+        self._unsubscribe()
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5)
+        self.flush()

@@ -1,0 +1,206 @@
+"""Label preview: what the network is trained on for one view of the object.
+
+A virtual pinhole camera with an exact ``K`` (principal point included, which viser's own camera cannot
+express: the preview is rendered as an image, not by the browser) looks at the object; the object is
+rendered with the project's renderer, its keypoints are projected, and the heatmaps and PAFs are drawn
+exactly as training draws them (``labels_from_poses``, stride 8) and overlaid on the render.
+
+Conventions: OpenCV camera, ``p_cam = R_cam_obj @ p_obj + t_cam_obj``, mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from kppaf_core.labels import LabelConfig, labels_from_poses, project
+from kppaf_core.quality import YCBV_HW, YCBV_K, look_at
+from kppaf_core.render import Light, RenderModel, render
+
+Show = Literal["heatmaps + PAFs", "heatmaps", "PAFs", "image"]
+SHOW_OPTIONS: tuple[str, ...] = ("heatmaps + PAFs", "heatmaps", "PAFs", "image")
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """A virtual camera: intrinsics (pixels) and a view of the object centre.
+
+    ``azimuth_deg`` / ``elevation_deg`` place the camera on a sphere of radius ``distance_mm`` around the
+    object's bounding-box centre (object frame; elevation 90 looks down the object's z axis), ``roll_deg``
+    turns it about its optical axis.
+    """
+
+    fx: float = float(YCBV_K[0, 0])
+    fy: float = float(YCBV_K[1, 1])
+    cx: float = float(YCBV_K[0, 2])
+    cy: float = float(YCBV_K[1, 2])
+    width: int = YCBV_HW[1]
+    height: int = YCBV_HW[0]
+    azimuth_deg: float = 30.0
+    elevation_deg: float = 25.0
+    roll_deg: float = 0.0
+    distance_mm: float = 600.0
+
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` intrinsics."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def check(self, stride: int = 8) -> None:
+        """Raise ``ValueError`` naming the bad field."""
+        if self.width % stride or self.height % stride or self.width < stride or self.height < stride:
+            raise ValueError(f"image size {self.width} x {self.height}: width and height must be positive "
+                             f"multiples of the stride {stride}")
+        if not (self.fx > 0 and self.fy > 0):
+            raise ValueError(f"fx and fy must be > 0, got {self.fx}, {self.fy}")
+        if not self.distance_mm > 0:
+            raise ValueError(f"distance_mm must be > 0, got {self.distance_mm}")
+
+    def pose(self, centre_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``R_cam_obj (3, 3)``, ``t_cam_obj (3,)`` mm."""
+        az, el = math.radians(self.azimuth_deg), math.radians(self.elevation_deg)
+        d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        centre = np.asarray(centre_mm, dtype=np.float64).reshape(3)
+        R, t = look_at(centre + self.distance_mm * d, centre)
+        c, s = math.cos(math.radians(self.roll_deg)), math.sin(math.radians(self.roll_deg))
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return Rz @ R, Rz @ t
+
+
+def fitting_distance(params: CameraParams, diameter_mm: float, fill: float = 0.5) -> float:
+    """The distance at which the object's diameter spans ``fill`` of the image height."""
+    return float(params.fy * diameter_mm / (fill * params.height))
+
+
+def random_camera(params: CameraParams, diameter_mm: float, rng: np.random.Generator) -> CameraParams:
+    """The same intrinsics, a random view: direction uniform on the sphere, any roll, the object filling
+    30 to 80 % of the image height."""
+    import dataclasses
+
+    return dataclasses.replace(
+        params,
+        azimuth_deg=float(rng.uniform(-180, 180)),
+        elevation_deg=float(math.degrees(math.asin(rng.uniform(-1, 1)))),
+        roll_deg=float(rng.uniform(-180, 180)),
+        distance_mm=fitting_distance(params, diameter_mm, float(rng.uniform(0.3, 0.8))),
+    )
+
+
+@dataclass(frozen=True)
+class Preview:
+    """A rendered preview.
+
+    Attributes:
+        image: ``(H', W, 3) uint8`` the overlay to show (two images stacked for "heatmaps + PAFs").
+        rgb: ``(H, W, 3) uint8`` the plain render.
+        heatmaps: ``(K+1, H/8, W/8)``; pafs: ``(2E, H/8, W/8)``, as training draws them.
+        uv_px: ``(K, 2)`` projected keypoints; visible: ``(K,) bool`` (in front and not occluded).
+        R_cam_obj, t_cam_obj, K: the camera.
+    """
+
+    image: np.ndarray
+    rgb: np.ndarray
+    heatmaps: np.ndarray
+    pafs: np.ndarray
+    uv_px: np.ndarray
+    visible: np.ndarray
+    R_cam_obj: np.ndarray
+    t_cam_obj: np.ndarray
+    K: np.ndarray
+
+
+def render_view(model: RenderModel, params: CameraParams, centre_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                               np.ndarray, np.ndarray]:
+    """Render the object: ``rgb (H, W, 3) uint8``, ``depth (H, W) float32`` mm, ``R_cam_obj``, ``t_cam_obj``."""
+    params.check()
+    R, t = params.pose(centre_mm)
+    bg = np.full((params.height, params.width, 3), 40, dtype=np.uint8)
+    out = render([(model, R, t)], params.K(), (params.height, params.width), light=Light(), background=bg)
+    return out.rgb, out.depth_mm, R, t
+
+
+def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+                  xyz_mm: np.ndarray, edges: np.ndarray, *, sigma_px: float = LabelConfig.sigma_px,
+                  paf_width_cells: float = LabelConfig.paf_width_cells, drop_occluded: bool = False,
+                  show: Show = "heatmaps + PAFs") -> Preview:
+    """Labels of a rendered view and their overlay.
+
+    Args:
+        rgb, depth_mm: from :func:`render_view`; R, t, K: its camera.
+        xyz_mm: ``(K, 3)`` keypoints; edges: ``(E, 2)`` keypoint indices.
+        sigma_px, paf_width_cells: the label parameters (``LabelConfig``); stride 8.
+        drop_occluded: label as ``LabelConfig(occluded="drop")`` (occluded keypoints left out).
+    """
+    from kppaf_core.overlay import draw_skeleton
+
+    h, w = rgb.shape[:2]
+    xyz = np.asarray(xyz_mm, dtype=np.float64).reshape(-1, 3)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    cfg = LabelConfig(sigma_px=float(sigma_px), paf_width_cells=float(paf_width_cells),
+                      occluded="drop" if drop_occluded else "keep")
+    if len(xyz):
+        heat, paf, vis = labels_from_poses(xyz, R[None], t[None], K, edges, image_hw=(h, w), cfg=cfg,
+                                           depth_mm=depth_mm if drop_occluded else None)
+        uv, z = project(xyz, R, t, K)
+        from kppaf_core.labels import keypoint_visibility
+
+        seen = keypoint_visibility(uv[None], z[None], (h, w), depth_mm=depth_mm, tol_mm=cfg.occlusion_tol_mm)[0]
+    else:
+        heat = np.zeros((1, h // cfg.stride, w // cfg.stride), np.float32)
+        heat[0] = 1.0
+        paf = np.zeros((0, h // cfg.stride, w // cfg.stride), np.float32)
+        uv, seen, vis = np.zeros((0, 2)), np.zeros(0, bool), np.zeros((1, 0), bool)
+    panels = []
+    skeleton_uv = np.where(vis[0][:, None], uv, np.nan) if len(xyz) else uv
+    if show in ("heatmaps + PAFs", "heatmaps"):
+        panels.append(draw_skeleton(_heat_overlay(rgb, heat), skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+    if show in ("heatmaps + PAFs", "PAFs"):
+        panels.append(draw_skeleton(_paf_overlay(rgb, paf), skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+    if show == "image":
+        panels.append(draw_skeleton(rgb, skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+    image = np.concatenate(panels, axis=0) if len(panels) > 1 else panels[0]
+    return Preview(image=image, rgb=rgb, heatmaps=heat, pafs=paf, uv_px=uv, visible=seen, R_cam_obj=R,
+                   t_cam_obj=t, K=K)
+
+
+def _upsample(maps: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """``(C, Hm, Wm)`` at stride s to ``(C, H, W)``: cv2's resize puts cell (i, j) at pixel
+    ``(j s + s/2 - 0.5, i s + s/2 - 0.5)``, exactly the label grid's cell centres."""
+    import cv2
+
+    h, w = hw
+    return np.stack([cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) for m in maps]) if len(maps) else \
+        np.zeros((0, h, w), np.float32)
+
+
+def _heat_overlay(rgb: np.ndarray, heat: np.ndarray, alpha: float = 0.65) -> np.ndarray:
+    import cv2
+
+    h, w = rgb.shape[:2]
+    m = heat[:-1].max(axis=0) if len(heat) > 1 else np.zeros(heat.shape[1:], np.float32)  # (Hm, Wm)
+    up = np.clip(_upsample(m[None].astype(np.float32), (h, w))[0], 0, 1)
+    colour = cv2.applyColorMap((up * 255).astype(np.uint8), cv2.COLORMAP_JET)[:, :, ::-1]
+    weight = (alpha * up)[:, :, None]
+    return (rgb * (1 - weight) + colour * weight).astype(np.uint8)
+
+
+def _paf_overlay(rgb: np.ndarray, paf: np.ndarray, alpha: float = 0.75) -> np.ndarray:
+    """PAF vectors as colour: hue is the direction, strength the length (the strongest edge per pixel)."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    if len(paf) == 0:
+        return rgb.copy()
+    up = _upsample(paf.astype(np.float32), (h, w))  # (2E, H, W)
+    vx, vy = up[0::2], up[1::2]  # (E, H, W)
+    mag = np.hypot(vx, vy)
+    best = mag.argmax(axis=0)  # (H, W)
+    rows, cols = np.indices((h, w))
+    x, y, m = vx[best, rows, cols], vy[best, rows, cols], np.clip(mag[best, rows, cols], 0, 1)
+    hue = ((np.degrees(np.arctan2(y, x)) % 360) / 2).astype(np.uint8)  # OpenCV hue is 0..179
+    hsv = np.stack([hue, np.full_like(hue, 255), (m * 255).astype(np.uint8)], axis=-1)
+    colour = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    weight = (alpha * m)[:, :, None]
+    return (rgb * (1 - weight) + colour * weight).astype(np.uint8)

@@ -1,0 +1,774 @@
+"""The viser layer of ``kppaf author``: draws the :class:`~kppaf_app.state.AuthoringState` and forwards the
+browser's events to it. No editing logic lives here.
+
+One state per server, shared by every tab: the scene and the GUI are server-wide in viser, so whatever one
+tab does, all tabs see. Every change of the state triggers :meth:`AuthorApp.sync`, which redraws only what
+changed (one new sphere and label for a new keypoint).
+
+The object is shown in millimetres, centred (its bounding-box centre at the world origin), under the scene
+node ``/object``; picking moves each click's ray through that node's transform into the object frame and
+casts it against the full mesh on the server (:mod:`kppaf_app.picking`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from kppaf_core import keypoint_set as kps
+from kppaf_core.mesh import keypoint_problems, load_mesh
+from kppaf_core.overlay import PALETTE
+
+from kppaf_app import persist
+from kppaf_app.picking import MeshScene, pick_sphere, transform_from_node
+from kppaf_app.preview import SHOW_OPTIONS, CameraParams, fitting_distance, label_preview, random_camera, render_view
+from kppaf_app.sampling import fps_fill, fps_replace
+from kppaf_app.state import (AuthoringState, EditError, Provenance, Symmetry, continuous_symmetry,
+                             discrete_symmetry)
+
+log = logging.getLogger(__name__)
+
+MODES = ("add keypoint", "select / drag", "move selected here", "pick edge ends")
+UP_AXES = ("+z", "+y", "+x", "-z", "-y", "-x")
+SELECTED_RGB = (255, 255, 255)
+ANCHOR_RGB = (255, 0, 255)
+EDGE_RGB = (255, 220, 40)
+NONE = "(none)"
+
+
+def default_object_name(mesh_path: Path) -> str:
+    """The mesh's stem, or its folder's name for generic stems (``textured.obj`` of ``002_master_chef_can``)."""
+    return mesh_path.parent.name if mesh_path.stem in ("textured", "mesh", "model", "google_16k") else mesh_path.stem
+
+
+def _quat_z_to(axis: str) -> np.ndarray:
+    """``wxyz`` rotating the object's ``axis`` (e.g. ``"+y"``) onto the world's +z."""
+    v = np.zeros(3)
+    v["xyz".index(axis[1])] = 1.0 if axis[0] == "+" else -1.0
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(v @ z)
+    if c > 1 - 1e-9:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    if c < -1 + 1e-9:
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    w = np.cross(v, z)
+    q = np.array([1.0 + c, *w])
+    return q / np.linalg.norm(q)
+
+
+def _parse_vec(text: str, what: str) -> tuple[float, float, float]:
+    parts = text.replace(",", " ").split()
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise EditError(f"{what}: expected 3 numbers, got {text!r}") from None
+    if len(vals) != 3:
+        raise EditError(f"{what}: expected 3 numbers, got {text!r}")
+    return (vals[0], vals[1], vals[2])
+
+
+class AuthorApp:
+    """The authoring server: a viser server, the shared state, autosave.
+
+    Use :func:`start` to make one; ``url`` is its address, ``stop()`` ends it (writing pending autosaves).
+    """
+
+    def __init__(self, mesh_path: Path | str, *, keypoints: Path | str | None = None, host: str = "127.0.0.1",
+                 port: int = 8080, units: str = "auto", autosave_delay_s: float = 0.25):
+        import viser
+
+        mesh_path = Path(mesh_path)
+        self.loaded = load_mesh(mesh_path, units)  # MeshError names the file
+        self.mesh = MeshScene.prepare(self.loaded)
+        self.diameter = self.mesh.diameter_mm
+        self.radius = 0.02 * self.diameter  # keypoint spheres, mm
+        self.state = AuthoringState(object_name=default_object_name(mesh_path),
+                                    symmetry_tol_mm=max(1.0, 0.01 * self.diameter))
+        self.keypoints_path = None if keypoints is None else Path(keypoints)
+        self.messages: list[str] = []  # what the status line shows, newest last
+        loaded_problems: list[str] = []
+        if self.keypoints_path is not None and self.keypoints_path.exists():
+            loaded_problems = self._load_file(self.keypoints_path)
+            self.state.clear_history()
+        self.autosaver = None
+        if self.keypoints_path is not None:
+            self.autosaver = persist.Autosaver(self.state, self.keypoints_path, self.loaded,
+                                               delay_s=autosave_delay_s,
+                                               saved=self.keypoints_path.exists())
+            self.autosaver.flush()  # a new FILE exists from the start
+
+        self._view_lock = threading.RLock()
+        self._drawn: dict[int, dict[str, Any]] = {}
+        self._drawn_edges: Any = None
+        self._drawn_ghosts: Any = None
+        self._drawn_revision = -1
+        self._drag_gesture = 0
+        self._suggestions: list = []
+        self._preview_cache: tuple | None = None
+        self._preview_params = CameraParams()
+        self._preview_params = dataclasses.replace(
+            self._preview_params, distance_mm=fitting_distance(self._preview_params, self.diameter))
+
+        try:
+            self.server = viser.ViserServer(host=host, port=port, label="kppaf author", verbose=False)
+            self._build_scene()
+            self._build_gui()
+        except BaseException:
+            if self.autosaver is not None:
+                self.autosaver.close()
+            raise
+        self.state.subscribe(lambda _rev: self.sync())
+        if self.autosaver is not None:
+            self.autosaver.on_write = lambda: setattr(self.gui_file, "content", self._file_status())
+        if self.mesh.decimated:
+            self._say(f"display decimated to {len(self.mesh.display.faces):,} faces; picking uses all "
+                      f"{len(self.loaded.mesh.faces):,}")
+        for p in loaded_problems:
+            self._say(p)
+        self.sync(force=True)
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}/"
+
+    def stop(self) -> None:
+        """Write pending autosaves and stop the server."""
+        if self.autosaver is not None:
+            self.autosaver.close()
+        self.server.stop()
+
+    # -- files -----------------------------------------------------------------------------------------
+
+    def _load_file(self, path: Path) -> list[str]:
+        """Load a keypoint set (a complete one, or a draft the autosave wrote); returns warnings."""
+        data, problems = persist.load_draft(path)  # KeypointSetError for malformed files
+        self.state.load(data)
+        warnings = [f"{path.name} is incomplete: {p}" for p in problems]
+        if not problems:
+            ks = kps.KeypointSet.model_validate(data)
+            warnings += [f"{path.name}: {p}" for p in keypoint_problems(ks, self.loaded, tol_mm=1.0)]
+        return warnings
+
+    # -- scene -----------------------------------------------------------------------------------------
+
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        d = self.diameter
+        self.obj_node = scene.add_frame("/object", show_axes=False)
+        self._set_up_axis("+z")
+        scene.add_mesh_trimesh("/object/mesh", self.mesh.display)
+        scene.add_frame("/object/axes", axes_length=0.35 * d, axes_radius=0.006 * d, origin_radius=0.012 * d)
+        scene.add_label("/object/axes/label", "x (object frame, mm)", position=(0.35 * d, 0.0, 0.0),
+                        anchor="top-left")
+        cam = self.server.initial_camera
+        cam.position = (0.9 * d, -0.9 * d, 0.6 * d)
+        cam.look_at = (0.0, 0.0, 0.0)
+        cam.near = d / 200
+        cam.far = d * 100
+        scene.on_click()(self._on_scene_click)
+
+        @self.server.on_client_connect
+        def _(client) -> None:
+            client.camera.near = d / 200
+            client.camera.far = d * 100
+
+    def _set_up_axis(self, axis: str) -> None:
+        q = _quat_z_to(axis)
+        self.obj_node.wxyz = q
+        R = transform_from_node(np.zeros(3), q)[:3, :3]
+        self.obj_node.position = -R @ self.mesh.centre_mm  # the bounding-box centre at the world origin
+
+    def T_world_obj(self) -> np.ndarray:
+        """The object node's transform as the scene has it (what picking must undo)."""
+        node = self.obj_node
+        return transform_from_node(np.asarray(node.position), np.asarray(node.wxyz), getattr(node, "scale", 1.0))
+
+    def _colour(self, index: int) -> tuple[int, int, int]:
+        return tuple(int(c) for c in PALETTE[index % len(PALETTE)])
+
+    def sync(self, force: bool = False) -> None:
+        """Draw the current state: scene nodes and GUI. Only what changed is sent."""
+        with self._view_lock:
+            snap = self.state.snapshot()
+            if snap.revision == self._drawn_revision and not force:
+                return
+            self._drawn_revision = snap.revision
+            scene = self.server.scene
+            doc = snap.doc
+            live = set()
+            for i, kp in enumerate(doc.keypoints):
+                live.add(kp.uid)
+                colour = SELECTED_RGB if kp.uid == snap.selected else self._colour(i)
+                if kp.uid == snap.edge_anchor:
+                    colour = ANCHOR_RGB
+                radius = self.radius * (1.35 if kp.uid == snap.selected else 1.0)
+                drawn = self._drawn.get(kp.uid)
+                if drawn is None:
+                    sphere = scene.add_icosphere(f"/object/kp/{kp.uid}", radius=radius, color=colour,
+                                                 subdivisions=2, position=kp.xyz)
+                    label = scene.add_label(f"/object/kp/{kp.uid}/label", kp.name, position=(0.0, 0.0, 0.0),
+                                            anchor="bottom-left")
+                    sphere.on_drag("left")(self._drag_handler(kp.uid))
+                    self._drawn[kp.uid] = {"sphere": sphere, "label": label, "xyz": kp.xyz, "name": kp.name,
+                                           "colour": colour, "radius": radius}
+                    continue
+                if drawn["xyz"] != kp.xyz:
+                    drawn["sphere"].position = kp.xyz
+                    drawn["xyz"] = kp.xyz
+                if drawn["name"] != kp.name:
+                    drawn["label"].text = kp.name
+                    drawn["name"] = kp.name
+                if drawn["colour"] != colour:
+                    drawn["sphere"].color = colour
+                    drawn["colour"] = colour
+                if drawn["radius"] != radius:
+                    drawn["sphere"].radius = radius
+                    drawn["radius"] = radius
+            for uid in [u for u in self._drawn if u not in live]:
+                self._drawn.pop(uid)["sphere"].remove()
+            self._sync_edges(doc)
+            self._sync_ghosts(doc)
+            self._sync_gui(snap)
+
+    def _sync_edges(self, doc) -> None:
+        key = (doc.edges, tuple((k.uid, k.xyz) for k in doc.keypoints))
+        if self._drawn_edges is not None and self._drawn_edges[0] == key:
+            return
+        if self._drawn_edges is not None:
+            self._drawn_edges[1].remove()
+        handle = None
+        if doc.edges:
+            xyz = {k.uid: k.xyz for k in doc.keypoints}
+            pts = np.array([[xyz[a], xyz[b]] for a, b in doc.edges], dtype=np.float32)  # (E, 2, 3)
+            handle = self.server.scene.add_line_segments("/object/edges", pts, EDGE_RGB, thickness=3.0,
+                                                         thickness_units="screen")
+        self._drawn_edges = (key, handle) if handle is not None else None
+
+    def _sync_ghosts(self, doc) -> None:
+        show = self.gui_ghosts.value if hasattr(self, "gui_ghosts") else True
+        key = (doc.symmetries, tuple(k.xyz for k in doc.keypoints), show)
+        if self._drawn_ghosts is not None and self._drawn_ghosts[0] == key:
+            return
+        if self._drawn_ghosts is not None and self._drawn_ghosts[1] is not None:
+            self._drawn_ghosts[1].remove()
+        handle = None
+        xyz = doc.xyz()
+        if show and doc.symmetries and len(xyz):
+            pts, cols = [], []
+            for s in doc.symmetries:
+                for T in s.check_transforms():
+                    pts.append(xyz @ T[:3, :3].T + T[:3, 3])
+                    cols.append([self._colour(i) for i in range(len(xyz))])
+            handle = self.server.scene.add_point_cloud(
+                "/object/ghosts", np.concatenate(pts).astype(np.float32),
+                np.concatenate(cols).astype(np.uint8), point_size=0.6 * self.radius, point_shape="circle",
+                precision="float32")
+        self._drawn_ghosts = (key, handle)
+
+    # -- events from the scene -------------------------------------------------------------------------
+
+    def _on_scene_click(self, event) -> None:
+        try:
+            self.handle_click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+        except EditError as err:
+            self._say(str(err), client=event.client, error=True)
+
+    def handle_click(self, ray_origin: np.ndarray, ray_direction: np.ndarray) -> str:
+        """A click's ray (viser world frame): select the keypoint it meets first, else act on the surface
+        point according to the click mode. Returns what happened."""
+        T = self.T_world_obj()
+        hit = self.mesh.picker.pick(ray_origin, ray_direction, T)
+        doc = self.state.doc
+        sphere = pick_sphere(ray_origin, ray_direction, doc.xyz(), self.radius * 1.35, T)
+        mode = self.gui_mode.value
+        if sphere is not None and (hit is None or sphere[1] <= hit.distance + 2 * self.radius):
+            uid = doc.keypoints[sphere[0]].uid
+            if mode == "pick edge ends":
+                msg = self.state.pick_for_edge(uid)
+            else:
+                self.state.select(uid)
+                msg = f"selected {doc.keypoints[sphere[0]].name}"
+            self._say(msg)
+            return msg
+        if hit is None:
+            return "missed the object"
+        if mode == "add keypoint":
+            self.state.add_keypoint(hit.xyz_obj, face=hit.face, barycentric=hit.barycentric)
+            msg = f"added {self.state.doc.keypoints[-1].name} at [{self._fmt(hit.xyz_obj)}] mm"
+        elif mode == "move selected here":
+            uid = self.state.selected
+            if uid is None:
+                raise EditError("select a keypoint first (click it), then click where it should go")
+            self.state.move_keypoint(uid, hit.xyz_obj, face=hit.face, barycentric=hit.barycentric)
+            msg = f"moved {self.state.doc.keypoint(uid).name} to [{self._fmt(hit.xyz_obj)}] mm"
+        else:
+            self.state.select(None)
+            msg = "selection cleared"
+        self._say(msg)
+        return msg
+
+    @staticmethod
+    def _fmt(xyz: np.ndarray) -> str:
+        return " ".join(f"{v:.1f}" for v in np.asarray(xyz).reshape(3))
+
+    def _drag_handler(self, uid: int) -> Callable:
+        def on_drag(event) -> None:
+            if event.phase == "start":
+                self._drag_gesture += 1
+                try:
+                    self.state.select(uid)
+                except EditError:
+                    return
+                return
+            if event.phase == "end":
+                self.state.end_gesture()
+                return
+            origin = np.asarray(event.client.camera.position, dtype=np.float64)
+            direction = np.asarray(event.end_position, dtype=np.float64) - origin
+            if np.linalg.norm(direction) < 1e-9:
+                return
+            hit = self.mesh.picker.pick(origin, direction, self.T_world_obj())
+            if hit is None:
+                return  # dragged off the object: the keypoint stays on the surface where it was
+            try:
+                self.state.move_keypoint(uid, hit.xyz_obj, face=hit.face, barycentric=hit.barycentric,
+                                         coalesce=f"drag-{uid}-{self._drag_gesture}")
+            except EditError:
+                pass  # deleted by another tab mid-drag
+
+        return on_drag
+
+    # -- GUI -------------------------------------------------------------------------------------------
+
+    def _say(self, msg: str, *, client=None, error: bool = False) -> None:
+        """Show a message in the shared status line (and as a notification to the client that caused an
+        error)."""
+        log.info("%s", msg)
+        self.messages.append(msg)
+        del self.messages[:-3]
+        if hasattr(self, "gui_status"):
+            self.gui_status.content = "  \n".join(f"{'**' + m + '**' if i == len(self.messages) - 1 else m}"
+                                                  for i, m in enumerate(self.messages))
+        if error and client is not None:
+            client.add_notification("kppaf author", msg, color="red", auto_close_seconds=8.0)
+
+    def _action(self, fn: Callable[[], str | None]) -> Callable:
+        """A GUI callback: run ``fn`` and report what it says, or its error, in the status line."""
+        def callback(event) -> None:
+            try:
+                msg = fn()
+            except (EditError, kps.KeypointSetError, ValueError, OSError) as err:
+                self._say(f"error: {err}", client=event.client, error=True)
+                return
+            if msg:
+                self._say(msg)
+
+        return callback
+
+    def _user_update(self, fn: Callable[[Any], str | None]) -> Callable:
+        """An ``on_update`` callback that ignores the updates ``sync`` makes itself (no client)."""
+        def callback(event) -> None:
+            if event.client is None:
+                return
+            try:
+                msg = fn(event.target.value)
+            except (EditError, ValueError) as err:
+                self._say(f"error: {err}", client=event.client, error=True)
+                return
+            if msg:
+                self._say(msg)
+
+        return callback
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        self.gui_status = gui.add_markdown("Click on the object to add a keypoint.")
+        self.gui_problems = gui.add_markdown("")
+        with gui.add_folder("Edit"):
+            self.gui_mode = gui.add_dropdown("Click", MODES, initial_value=MODES[0],
+                                             hint="What a click on the surface does; a click on a keypoint "
+                                                  "selects it (or picks it as an edge end). Drag a keypoint "
+                                                  "to slide it along the surface.")
+            self.gui_undo = gui.add_button("Undo", disabled=True)
+            self.gui_redo = gui.add_button("Redo", disabled=True)
+            self.gui_undo.on_click(self._action(lambda: "undone" if self.state.undo() else "nothing to undo"))
+            self.gui_redo.on_click(self._action(lambda: "redone" if self.state.redo() else "nothing to redo"))
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Keypoints"):
+            self._build_keypoints_tab(gui)
+        with tabs.add_tab("Edges"):
+            self._build_edges_tab(gui)
+        with tabs.add_tab("Symmetries"):
+            self._build_symmetry_tab(gui)
+        with tabs.add_tab("Preview"):
+            self._build_preview_tab(gui)
+        with tabs.add_tab("Quality"):
+            self._build_quality_tab(gui)
+        with tabs.add_tab("File"):
+            self._build_file_tab(gui)
+
+    def _build_keypoints_tab(self, gui) -> None:
+        self.gui_selected = gui.add_dropdown("Selected", (NONE,), initial_value=NONE)
+        self.gui_selected.on_update(self._user_update(self._select_by_name))
+        self.gui_name = gui.add_text("Name", "")
+        gui.add_button("Rename").on_click(self._action(self._rename))
+        gui.add_button("Delete").on_click(self._action(self._delete))
+        gui.add_button("Move up").on_click(self._action(lambda: self._reorder(-1)))
+        gui.add_button("Move down").on_click(self._action(lambda: self._reorder(+1)))
+        self.gui_table = gui.add_markdown("")
+        with gui.add_folder("Farthest-point sampling"):
+            self.gui_fps_k = gui.add_number("Count", 8, min=1, max=64, step=1)
+            self.gui_fps_seed = gui.add_number("Seed", 0, min=0, step=1)
+            self.gui_fps_centre = gui.add_dropdown("Centre", ("bbox", "mean"), initial_value="bbox",
+                                                   hint="Start from the bounding-box centre (PVNet) or the vertex mean")
+            gui.add_button("Replace with FPS").on_click(self._action(lambda: self._fps(replace=True)))
+            gui.add_button("Fill up with FPS").on_click(self._action(lambda: self._fps(replace=False)))
+
+    def _build_edges_tab(self, gui) -> None:
+        gui.add_button("Apply default graph").on_click(self._action(self._default_edges))
+        gui.add_markdown("Upper polygon, lower polygon and verticals along the principal axis: 12 edges for "
+                         "8 keypoints. Or set the click mode to *pick edge ends* and click two keypoints.")
+        self.gui_edge_a = gui.add_dropdown("From", (NONE,), initial_value=NONE)
+        self.gui_edge_b = gui.add_dropdown("To", (NONE,), initial_value=NONE)
+        gui.add_button("Add edge").on_click(self._action(lambda: self._edge(add=True)))
+        gui.add_button("Remove edge").on_click(self._action(lambda: self._edge(add=False)))
+        gui.add_button("Clear edges").on_click(self._action(self._clear_edges))
+        self.gui_edges = gui.add_markdown("")
+
+    def _build_symmetry_tab(self, gui) -> None:
+        c = self.mesh.centre_mm
+        self.gui_sym_axis = gui.add_text("Axis", " ".join(f"{v:.4f}" for v in self.mesh.axis))
+        self.gui_sym_offset = gui.add_text("Offset (mm)", " ".join(f"{v:.2f}" for v in c))
+        self.gui_sym_n = gui.add_number("n (n-fold)", 2, min=2, max=64, step=1)
+        gui.add_button("Add n-fold").on_click(self._action(lambda: self._add_symmetry(discrete=True)))
+        gui.add_button("Add continuous").on_click(self._action(lambda: self._add_symmetry(discrete=False)))
+        gui.add_button("Suggest from geometry").on_click(self._action(self._suggest))
+        self.gui_suggestions = gui.add_markdown("")
+        self.gui_accept = gui.add_button("Accept suggestions", disabled=True)
+        self.gui_accept.on_click(self._action(self._accept_suggestions))
+        self.gui_sym_remove = gui.add_dropdown("Symmetry", (NONE,), initial_value=NONE)
+        gui.add_button("Remove symmetry").on_click(self._action(self._remove_symmetry))
+        self.gui_ghosts = gui.add_checkbox("Show ghost copies", True,
+                                           hint="The keypoints under every symmetry, drawn as dots")
+        self.gui_ghosts.on_update(self._user_update(lambda _v: self.sync(force=True)))
+        self.gui_symmetries = gui.add_markdown("")
+
+    def _build_preview_tab(self, gui) -> None:
+        p = self._preview_params
+        gui.add_button("Render preview").on_click(self._action(lambda: self._preview(rerender=True)))
+        gui.add_button("Random view").on_click(self._action(self._random_view))
+        self.gui_preview = gui.add_image(np.zeros((8, 8, 3), np.uint8), format="jpeg", jpeg_quality=90)
+        self.gui_preview_info = gui.add_markdown("Rendered on the server with the exact K below (viser's own "
+                                                 "camera has no principal point).")
+        self.gui_sigma = gui.add_slider("sigma (px)", 1.0, 20.0, 0.5, 7.0)
+        self.gui_paf_width = gui.add_slider("PAF width (cells)", 0.0, 4.0, 0.25, 1.0)
+        self.gui_drop_occluded = gui.add_checkbox("Drop occluded", False,
+                                                  hint="Label as LabelConfig(occluded='drop'): hidden keypoints left out")
+        self.gui_show = gui.add_dropdown("Show", SHOW_OPTIONS, initial_value=SHOW_OPTIONS[0])
+        for h in (self.gui_sigma, self.gui_paf_width, self.gui_drop_occluded, self.gui_show):
+            h.on_update(self._user_update(lambda _v: self._preview(rerender=False)))
+        with gui.add_folder("Camera (exact K)", expand_by_default=False):
+            self.gui_K = {
+                "fx": gui.add_number("fx (px)", p.fx, min=1.0, step=0.001),
+                "fy": gui.add_number("fy (px)", p.fy, min=1.0, step=0.001),
+                "cx": gui.add_number("cx (px)", p.cx, step=0.001),
+                "cy": gui.add_number("cy (px)", p.cy, step=0.001),
+                "width": gui.add_number("width (px)", p.width, min=8, step=8),
+                "height": gui.add_number("height (px)", p.height, min=8, step=8),
+            }
+        with gui.add_folder("View", expand_by_default=False):
+            self.gui_view = {
+                "azimuth_deg": gui.add_slider("azimuth (deg)", -180.0, 180.0, 1.0, p.azimuth_deg),
+                "elevation_deg": gui.add_slider("elevation (deg)", -90.0, 90.0, 1.0, p.elevation_deg),
+                "roll_deg": gui.add_slider("roll (deg)", -180.0, 180.0, 1.0, p.roll_deg),
+                "distance_mm": gui.add_slider("distance (mm)", round(0.6 * self.diameter, 1),
+                                              round(20 * self.diameter, 1), 1.0, round(p.distance_mm, 1)),
+            }
+        self._rng = np.random.default_rng(0)
+
+    def _build_quality_tab(self, gui) -> None:
+        self.gui_views = gui.add_number("Views", 256, min=200, max=5000, step=1)
+        gui.add_button("Compute quality report").on_click(self._action(self._quality))
+        self.gui_quality = gui.add_markdown("")
+
+    def _build_file_tab(self, gui) -> None:
+        doc = self.state.doc
+        self.gui_object = gui.add_text("Object name", doc.object_name)
+        self.gui_object.on_update(self._user_update(lambda v: self.state.set_object(name=v)))
+        self.gui_obj_id = gui.add_number("BOP object id", doc.obj_id or 0, min=0, step=1,
+                                         hint="0: not in a BOP dataset (the BOP export needs an id)")
+        self.gui_obj_id.on_update(self._user_update(lambda v: self.state.set_object(obj_id=int(v) or None)))
+        default = self.keypoints_path or Path.cwd() / f"{doc.object_name}_keypoints.json"
+        self.gui_path = gui.add_text("File", str(default))
+        gui.add_button("Save").on_click(self._action(self._save))
+        gui.add_button("Load").on_click(self._action(self._load))
+        gui.add_button("Export BOP + COCO").on_click(self._action(self._export))
+        self.gui_file = gui.add_markdown(self._file_status())
+        self.gui_up = gui.add_dropdown("Display up axis", UP_AXES, initial_value="+z",
+                                       hint="Which object axis points up on the screen (display only)")
+        self.gui_up.on_update(self._user_update(lambda v: self._set_up_axis(v)))
+
+    def _file_status(self) -> str:
+        mesh = self.loaded
+        lines = [f"Mesh: `{mesh.path}` ({len(mesh.mesh.faces):,} faces, file in {mesh.file_units}, "
+                 f"diameter {self.diameter:.1f} mm)"]
+        if self.autosaver is not None:
+            a = self.autosaver
+            state = "valid" if not a.last_problems else "incomplete (see the warnings)"
+            if a.last_error:
+                state = f"FAILED: {a.last_error}"
+            lines.append(f"Autosave: every edit goes to `{a.path}` within {a.delay_s:g} s; last write: {state}")
+        else:
+            lines.append("Autosave: off (start with `--keypoints FILE` to save every edit)")
+        return "  \n".join(lines)
+
+    def _sync_gui(self, snap) -> None:
+        doc = snap.doc
+        names = doc.names()
+        self.gui_undo.disabled = not snap.can_undo
+        self.gui_redo.disabled = not snap.can_redo
+        options = (NONE, *names)
+        sel_name = doc.keypoint(snap.selected).name if snap.selected is not None else NONE
+        for dd in (self.gui_selected, self.gui_edge_a, self.gui_edge_b):
+            if tuple(dd.options) != options:
+                keep = dd.value if dd.value in options else NONE
+                dd.options = options
+                dd.value = keep
+        self.gui_selected.value = sel_name
+        if sel_name != NONE and self.gui_name.value != sel_name:
+            self.gui_name.value = sel_name
+        rows = ["| # | name | x | y | z (mm) |", "|---:|---|---:|---:|---:|"]
+        for i, k in enumerate(doc.keypoints):
+            mark = "**" if k.uid == snap.selected else ""
+            rows.append(f"| {i} | {mark}{k.name}{mark} | {k.xyz[0]:.2f} | {k.xyz[1]:.2f} | {k.xyz[2]:.2f} |")
+        self.gui_table.content = "\n".join(rows) if doc.keypoints else "No keypoints yet: click on the object."
+        edges = doc.edge_indices()
+        self.gui_edges.content = (f"{len(edges)} edges: " + ", ".join(f"{names[a]}-{names[b]}" for a, b in edges)
+                                  if edges else "No edges.")
+        sym_labels = [f"{i}: {s.label()}" for i, s in enumerate(doc.symmetries)]
+        sym_options = (NONE, *sym_labels)
+        if tuple(self.gui_sym_remove.options) != sym_options:
+            self.gui_sym_remove.options = sym_options
+            self.gui_sym_remove.value = NONE
+        self.gui_symmetries.content = ("Symmetries:  \n" + "  \n".join(sym_labels)) if sym_labels else "No symmetries."
+        if self.gui_object.value != doc.object_name:
+            self.gui_object.value = doc.object_name
+        if int(self.gui_obj_id.value) != (doc.obj_id or 0):
+            self.gui_obj_id.value = doc.obj_id or 0
+        self.gui_problems.content = ("**Warnings:**  \n" + "  \n".join(f"- {p}" for p in snap.problems)
+                                     if snap.problems else f"{len(names)} keypoints, {len(edges)} edges: no problems.")
+        self.gui_file.content = self._file_status()
+
+    # -- GUI actions (each returns its status message) -------------------------------------------------
+
+    def _uid_by_name(self, name: str) -> int | None:
+        if name == NONE:
+            return None
+        for k in self.state.doc.keypoints:
+            if k.name == name:
+                return k.uid
+        raise EditError(f"no keypoint named {name!r}")
+
+    def _need_selected(self) -> int:
+        uid = self.state.selected
+        if uid is None:
+            raise EditError("select a keypoint first (click it in the scene, or pick it under Selected)")
+        return uid
+
+    def _select_by_name(self, name: str) -> str:
+        self.state.select(self._uid_by_name(name))
+        return f"selected {name}" if name != NONE else "selection cleared"
+
+    def _rename(self) -> str:
+        uid = self._need_selected()
+        old = self.state.doc.keypoint(uid).name
+        self.state.rename_keypoint(uid, self.gui_name.value)
+        return f"renamed {old} to {self.state.doc.keypoint(uid).name}"
+
+    def _delete(self) -> str:
+        uid = self._need_selected()
+        name = self.state.doc.keypoint(uid).name
+        self.state.delete_keypoint(uid)
+        return f"deleted {name}"
+
+    def _reorder(self, delta: int) -> str:
+        uid = self._need_selected()
+        i = self.state.doc.index_of(uid)
+        self.state.reorder_keypoint(uid, i + delta)
+        return f"{self.state.doc.keypoint(uid).name} is now #{self.state.doc.index_of(uid)}"
+
+    def _fps(self, *, replace: bool) -> str:
+        k, seed, centre = int(self.gui_fps_k.value), int(self.gui_fps_seed.value), self.gui_fps_centre.value
+        mesh = self.loaded.mesh
+        prov = Provenance(method="fps", seed=seed, centre=centre, num_samples=100_000)
+        if replace:
+            xyz, faces, bary = fps_replace(mesh, k, seed=seed, centre=centre)
+            self.state.replace_keypoints(xyz, faces, bary, provenance=prov)
+            return f"replaced the set with {k} FPS keypoints (seed {seed}, centre {centre})"
+        existing = self.state.doc.xyz()
+        xyz, faces, bary = fps_fill(mesh, existing, k, seed=seed, centre=centre)
+        if len(xyz) == 0:
+            return f"the set already has {len(existing)} >= {k} keypoints: nothing to fill"
+        self.state.replace_keypoints(xyz, faces, bary, provenance=prov, keep_existing=True)
+        return f"added {len(xyz)} FPS keypoints (now {len(self.state.doc.keypoints)})"
+
+    def _default_edges(self) -> str:
+        n = self.state.apply_default_edges(self.mesh.axis)
+        return f"applied the default graph: {n} edges"
+
+    def _edge(self, *, add: bool) -> str:
+        a, b = self._uid_by_name(self.gui_edge_a.value), self._uid_by_name(self.gui_edge_b.value)
+        if a is None or b is None:
+            raise EditError("choose both ends of the edge (From and To)")
+        if add:
+            self.state.add_edge(a, b)
+        else:
+            self.state.remove_edge(a, b)
+        return f"edge {self.gui_edge_a.value}-{self.gui_edge_b.value} {'added' if add else 'removed'}"
+
+    def _clear_edges(self) -> str:
+        self.state.set_edges(())
+        return "edges cleared"
+
+    def _add_symmetry(self, *, discrete: bool) -> str:
+        axis = _parse_vec(self.gui_sym_axis.value, "axis")
+        offset = _parse_vec(self.gui_sym_offset.value, "offset")
+        s = discrete_symmetry(axis, int(self.gui_sym_n.value), offset) if discrete else continuous_symmetry(axis, offset)
+        self.state.add_symmetry(s)
+        return f"added symmetry: {s.label()}"
+
+    def _suggest(self) -> str:
+        from kppaf_core.mesh import sample_surface
+        from kppaf_core.symmetry import suggest_symmetries
+
+        pts, _ = sample_surface(self.loaded.mesh, 20_000, seed=0)
+        self._suggestions = suggest_symmetries(pts)
+        made = [self._suggestion_to_symmetry(s) for s in self._suggestions]
+        self.gui_suggestions.content = (
+            "Suggested from the geometry (texture NOT considered: keep only what the object really has):  \n"
+            + "  \n".join(f"- {m.label()} (mean surface distance {s.score_mm:.2f} mm)"
+                          for s, m in zip(self._suggestions, made))
+            if made else "No symmetry found in the geometry.")
+        self.gui_accept.disabled = not made
+        return f"{len(made)} symmetry suggestion(s)"
+
+    @staticmethod
+    def _suggestion_to_symmetry(s) -> Symmetry:
+        if s.kind == "continuous":
+            return continuous_symmetry(s.axis, s.offset)
+        return discrete_symmetry(s.axis, int(s.n), s.offset)
+
+    def _accept_suggestions(self) -> str:
+        if not self._suggestions:
+            raise EditError("no suggestions: press 'Suggest from geometry' first")
+        made = [self._suggestion_to_symmetry(s) for s in self._suggestions]
+        self.state.set_symmetries(made)
+        return f"symmetries set to the {len(made)} suggestion(s)"
+
+    def _remove_symmetry(self) -> str:
+        v = self.gui_sym_remove.value
+        if v == NONE:
+            raise EditError("choose the symmetry to remove")
+        self.state.remove_symmetry(int(v.split(":", 1)[0]))
+        return f"removed symmetry {v}"
+
+    def _read_camera(self) -> CameraParams:
+        vals = {k: float(h.value) for k, h in {**self.gui_K, **self.gui_view}.items()}
+        vals["width"], vals["height"] = int(vals["width"]), int(vals["height"])
+        p = CameraParams(**vals)
+        p.check()
+        return p
+
+    def _random_view(self) -> str:
+        p = random_camera(self._read_camera(), self.diameter, self._rng)
+        for k, h in self.gui_view.items():
+            h.value = float(np.clip(getattr(p, k), h.min, h.max))
+        return self._preview(rerender=True)
+
+    def _preview(self, *, rerender: bool) -> str:
+        params = self._read_camera()
+        if rerender or self._preview_cache is None or self._preview_cache[0] != params:
+            rgb, depth, R, t = render_view(self.mesh.model, params, self.mesh.centre_mm)
+            self._preview_cache = (params, rgb, depth, R, t)
+        _, rgb, depth, R, t = self._preview_cache
+        doc = self.state.doc
+        pv = label_preview(rgb, depth, R, t, params.K(), doc.xyz(), np.array(doc.edge_indices()).reshape(-1, 2),
+                           sigma_px=float(self.gui_sigma.value), paf_width_cells=float(self.gui_paf_width.value),
+                           drop_occluded=bool(self.gui_drop_occluded.value), show=self.gui_show.value)
+        self.gui_preview.image = pv.image
+        self.gui_preview_info.content = (
+            f"{params.width} x {params.height}, K = [[{params.fx:.1f}, 0, {params.cx:.1f}], [0, {params.fy:.1f}, "
+            f"{params.cy:.1f}], [0, 0, 1]]; maps {params.width // 8} x {params.height // 8} (stride 8); "
+            f"{int(pv.visible.sum())} of {len(pv.visible)} keypoints visible. PAF colour: direction (hue).")
+        self._draw_preview_camera(params, R, t)
+        return "preview rendered"
+
+    def _draw_preview_camera(self, params: CameraParams, R: np.ndarray, t: np.ndarray) -> None:
+        from viser import transforms as vtf
+
+        T_obj_cam = np.eye(4)
+        T_obj_cam[:3, :3] = R.T
+        T_obj_cam[:3, 3] = -R.T @ t
+        self.server.scene.add_camera_frustum(
+            "/object/preview_camera", fov=2 * np.arctan(params.height / 2 / params.fy), aspect=params.width / params.height,
+            scale=0.15 * self.diameter, thickness=0.003 * self.diameter, color=(255, 140, 0),
+            wxyz=vtf.SO3.from_matrix(T_obj_cam[:3, :3]).wxyz, position=T_obj_cam[:3, 3])
+
+    def _quality(self) -> str:
+        from kppaf_core.quality import quality_report
+
+        doc = self.state.doc
+        if len(doc.keypoints) < 2:
+            raise EditError("the quality report needs at least 2 keypoints")
+        t0 = time.perf_counter()
+        rep = quality_report(self.mesh.model, doc.xyz(), n_views=int(self.gui_views.value), diameter_mm=self.diameter)
+        names = doc.names()
+        warn = rep.warnings(names)
+        self.gui_quality.content = rep.format(names) + ("\n\n**Warnings:**  \n" + "  \n".join(f"- {w}" for w in warn)
+                                                         if warn else "\n\nNo warnings.")
+        return f"quality report over {rep.n_views} views ({time.perf_counter() - t0:.1f} s)"
+
+    def _path(self) -> Path:
+        text = self.gui_path.value.strip()
+        if not text:
+            raise EditError("give the file to save to (File)")
+        return Path(text).expanduser()
+
+    def _save(self) -> str:
+        path = self._path()
+        persist.save_validated(self.state, path, self.loaded)
+        bak = kps.backup_path(path)
+        return f"saved {path}" + (f" (previous version kept as {bak.name})" if bak.exists() else "")
+
+    def _load(self) -> str:
+        path = self._path()
+        warnings = self._load_file(path)
+        for w in warnings:
+            self._say(w)
+        return f"loaded {path}" + (f" with {len(warnings)} warning(s)" if warnings else "")
+
+    def _export(self) -> str:
+        path = self._path()
+        written = persist.export_files(self.state, self.loaded, path.parent, path.stem)
+        return "wrote " + ", ".join(str(p) for p in written)
+
+
+def start(mesh: Path | str, *, keypoints: Path | str | None = None, host: str = "127.0.0.1", port: int = 8080,
+          units: str = "auto", autosave_delay_s: float = 0.25) -> AuthorApp:
+    """Start the authoring app on ``host:port`` (port 0: any free port) and return it; ``app.url`` is its
+    address. With ``keypoints`` the set is loaded from that file if it exists and every edit is saved to it."""
+    return AuthorApp(mesh, keypoints=keypoints, host=host, port=port, units=units, autosave_delay_s=autosave_delay_s)
