@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -58,11 +59,18 @@ def test_demo_serves_its_results_on_localhost_only(tmp_path):
                 url = m.group(1)
                 break
         assert url, "".join(lines)
+        # The inspection page of the demo's test set with the three demo models.
         page = urllib.request.urlopen(url, timeout=30).read().decode()
-        assert "kppaf demo" in page and "overlays/" in page
-        img = re.search(r'src="(overlays/[^"]+)"', page).group(1)
-        assert urllib.request.urlopen(url + img, timeout=30).read()[:4] == b"\x89PNG"
-        # Nothing outside the demo folder is served.
+        assert "<title>kppaf demo</title>" in page and "/static/app.js" in page
+        info = json.loads(urllib.request.urlopen(url + "api/info", timeout=30).read())
+        assert [o["name"] for o in info["objects"]] == ["demo_box", "demo_can", "demo_bowl"] and info["has_maps"]
+        frames = json.loads(urllib.request.urlopen(url + "api/frames", timeout=30).read())["frames"]
+        assert len(frames) == 3
+        img = urllib.request.urlopen(url + f"api/frames/{frames[0]['id']}/image", timeout=30).read()
+        assert img[:4] == b"\x89PNG"
+        overlay = json.loads(urllib.request.urlopen(url + f"api/frames/{frames[0]['id']}/overlay", timeout=60).read())
+        assert overlay["prediction"]["ground_truth"] and {m["obj_id"] for m in overlay["maps"]} == {1, 2, 3}
+        # Nothing outside the demo's dataset is served.
         with pytest.raises(urllib.error.HTTPError):
             urllib.request.urlopen(url + "../../etc/passwd", timeout=30)
         with pytest.raises(urllib.error.HTTPError):

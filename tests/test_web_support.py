@@ -1,0 +1,38 @@
+"""Shared parts of the inspection-page tests (``test_web_*.py``); no tests of its own.
+
+The data: a few 640x480 frames of the demo box rendered by ``kppaf_core.synth`` (seed 1000, which the demo
+models never saw) and the shipped demo box model, so that predictions, poses and metrics are real. The
+frames are rendered once per test session (about 2 s) into pytest's base temporary folder.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+
+from kppaf_core.demo import demo_model_path
+
+BOX_CHECKPOINT = demo_model_path("box")
+BOX_FRAMES = 6
+
+
+def box_dataset(tmp_path_factory) -> Path:
+    """The session's demo-box test set (640x480, ``BOX_FRAMES`` frames over its train and test splits)."""
+    from kppaf_web.bench import make_bench_dataset
+
+    root = tmp_path_factory.getbasetemp() / "web_box_640"
+    return make_bench_dataset(root, BOX_FRAMES)  # resumable: a second call finds the frames written
+
+
+@contextmanager
+def one_torch_thread():
+    """Run the network on one thread while a test's server is up, as ``kppaf bench`` does: on a 2-core
+    machine shared with other jobs, several intra-op threads per forward pass slow each other down."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -1,0 +1,248 @@
+"""The inspection page's HTTP API (FastAPI): JSON endpoints with pydantic response models, the frame images
+by id, the network maps as small PNGs, and the page's static files.
+
+Nothing is addressed by a path: frames by their id (``SPLIT-SCENE-IMAGE``), objects by obj_id, keypoints
+and edges by index; the only files served are the page's own (a fixed list), plotly's bundled
+``plotly.min.js``, and frame images the dataset lists, after checking that they resolve to a file under
+the dataset root. Every error is JSON: ``{"status": ..., "message": ...}``. Requests whose ``Host`` header
+is not in ``allowed_hosts`` are refused (a page on another site cannot reach a local server through DNS
+rebinding).
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+from collections.abc import Sequence
+from contextlib import asynccontextmanager
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+from fastapi import Body, FastAPI, Path as PathParam, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from starlette.datastructures import Headers, MutableHeaders
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from kppaf_web import schemas as S
+from kppaf_web.inspector import FRAME_ID_PATTERN, BadRequest, Forbidden, Inspector, NotFound, Unavailable
+
+_LOG = logging.getLogger(__name__)
+
+STATIC = Path(__file__).resolve().parent / "static"
+_STATIC_TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8",
+                 ".html": "text/html; charset=utf-8"}
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
+
+FrameId = Annotated[str, PathParam(pattern=FRAME_ID_PATTERN, max_length=100,
+                                   description="A frame id from /api/frames, e.g. test-000001-000005.")]
+ObjId = Annotated[int, Query(ge=0, le=2**31 - 1, description="BOP object id.")]
+_ERRORS = {400: {"model": S.ErrorResponse}, 403: {"model": S.ErrorResponse}, 404: {"model": S.ErrorResponse},
+           409: {"model": S.ErrorResponse}, 422: {"model": S.ErrorResponse}}
+_PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+              "description": "A PNG image."}}
+_IMAGE = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
+                            "image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
+                "description": "The frame's image."}}
+_JPEG = {200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
+               "description": "A JPEG image."}}
+
+
+def plotly_js() -> Path:
+    """plotly's own bundled ``plotly.min.js`` (the charting library, served locally: no CDN)."""
+    path = Path(str(resources.files("plotly") / "package_data" / "plotly.min.js"))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: plotly's bundled plotly.min.js is missing (reinstall plotly)")
+    return path
+
+
+def _json(model: S._Model) -> Response:
+    """A response model serialised by pydantic directly: FastAPI would validate it again first, which costs
+    more than building it (the schema still comes from each route's ``response_model``)."""
+    return Response(model.model_dump_json(), media_type="application/json")
+
+
+def _error(status: int, message: str) -> JSONResponse:
+    return JSONResponse(S.ErrorResponse(status=status, message=message).model_dump(), status_code=status)
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(p) for p in err.get("loc", ()) if p not in ("path", "query", "body")) or "request"
+        parts.append(f"{loc}: {err.get('msg', 'invalid')}")
+    return "invalid request: " + "; ".join(parts)
+
+
+class _Guard:
+    """ASGI middleware: refuse requests for other ``Host`` names (JSON 400); add ``nosniff`` and a default
+    ``no-store`` to every response."""
+
+    def __init__(self, app, hosts: set[str]) -> None:
+        self.app = app
+        self.hosts = hosts
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        if "*" not in self.hosts:
+            host = Headers(scope=scope).get("host", "")
+            name = host.split("]")[0] + "]" if host.startswith("[") else host.rsplit(":", 1)[0]
+            if name.lower() not in self.hosts:
+                msg = f"host {host!r} not allowed: this server answers {sorted(self.hosts)} only"
+                await _error(400, msg)(scope, receive, send)
+                return
+
+        async def send_with_headers(message) -> None:
+            if message["type"] == "http.response.start":
+                headers = MutableHeaders(scope=message)
+                headers["X-Content-Type-Options"] = "nosniff"
+                if "cache-control" not in headers:
+                    headers["Cache-Control"] = "no-store"
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
+
+
+def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[Path | str] = (),
+               results: Path | str | None = None, inspector: Inspector | None = None,
+               allowed_hosts: Sequence[str] = LOOPBACK_HOSTS, precompute: bool = True, **kwargs) -> FastAPI:
+    """The inspection app of a dataset with its checkpoints (one or more), a results CSV, or neither.
+
+    ``kwargs`` go to ``Inspector`` (``splits``, ``max_frames``, ``device``, ``title``...); or pass a ready
+    ``inspector``. ``precompute``: predict and score every frame in the background while serving.
+    ``allowed_hosts``: accepted ``Host`` names (``"*"``: any). Loading errors (a missing dataset, a bad
+    checkpoint) raise here, before anything is served.
+    """
+    if inspector is None:
+        if dataset_root is None:
+            raise ValueError("give a dataset root or an Inspector")
+        inspector = Inspector(dataset_root, checkpoints=checkpoints, results=results, **kwargs)
+    insp = inspector
+    index_html = (STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
+    static_files = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _STATIC_TYPES}
+    plotly_path = plotly_js()
+    hosts = {h.lower() for h in allowed_hosts}
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if precompute:
+            insp.start()
+        yield
+        insp.stop()
+
+    # No /docs or /redoc: FastAPI's pages load their scripts from a CDN; the schema is at /openapi.json.
+    app = FastAPI(title="kppaf inspect", version=str(S.SCHEMA_VERSION), lifespan=lifespan, docs_url=None,
+                  redoc_url=None,
+                  description="Predictions of keypoints, PAFs and poses on a BOP dataset, frame by frame.")
+    app.state.inspector = insp
+
+    app.add_middleware(_Guard, hosts=hosts)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException):
+        msg = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 404 and msg == "Not Found":
+            msg = f"no such endpoint: {request.url.path!r}"
+        return _error(exc.status_code, msg)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError):
+        return _error(422, _validation_message(exc))
+
+    for cls, status in ((NotFound, 404), (Unavailable, 409), (Forbidden, 403), (BadRequest, 400)):
+        def handler(request: Request, exc: Exception, status: int = status):
+            return _error(status, str(exc))
+
+        app.add_exception_handler(cls, handler)
+
+    @app.exception_handler(Exception)
+    async def server_error(request: Request, exc: Exception):
+        _LOG.exception("%s %s failed", request.method, request.url.path)
+        return _error(500, f"internal error: {type(exc).__name__}: {exc}")
+
+    # -- the page ------------------------------------------------------------------------------------------
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    def index() -> HTMLResponse:
+        return HTMLResponse(index_html)
+
+    @app.get("/static/{name}", include_in_schema=False)
+    def static(name: Annotated[str, PathParam(pattern=r"^[a-z0-9_]+\.(js|css|html)$", max_length=64)]):
+        path = static_files.get(name)
+        if path is None:
+            raise NotFound(f"no static file {name!r}")
+        return FileResponse(path, media_type=_STATIC_TYPES[path.suffix], headers={"Cache-Control": "no-cache"})
+
+    @app.get("/vendor/plotly.min.js", include_in_schema=False)
+    def plotly() -> FileResponse:
+        return FileResponse(plotly_path, media_type=_STATIC_TYPES[".js"],
+                            headers={"Cache-Control": "public, max-age=86400"})
+
+    # -- the API -------------------------------------------------------------------------------------------
+
+    @app.get("/api/info", response_model=S.Info, responses=_ERRORS)
+    def info() -> Response:
+        """The dataset, its objects, the decoder settings and the sliders of the decode debugger."""
+        return _json(insp.info())
+
+    @app.get("/api/frames", response_model=S.FrameList, responses=_ERRORS)
+    def frames(obj_id: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="Only frames showing it.")] = None,
+               sort: Annotated[Literal["id", "error"], Query(description="error: failures first.")] = "id",
+               offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+               limit: Annotated[int, Query(ge=1, le=5000)] = 1000) -> Response:
+        """The frames, filtered by object and sorted by id or by error (failing frames first)."""
+        return _json(insp.frame_list(obj_id=obj_id, sort=sort, offset=offset, limit=limit))
+
+    @app.get("/api/frames/{frame_id}", response_model=S.FrameSummary, responses=_ERRORS)
+    def frame(frame_id: FrameId) -> Response:
+        return _json(insp.summary_of(insp.ref(frame_id)))
+
+    @app.get("/api/frames/{frame_id}/image", response_class=Response, responses={**_IMAGE, **_ERRORS})
+    def image(frame_id: FrameId) -> Response:
+        """The frame's image as the dataset holds it (PNG or JPEG; other formats re-encoded as PNG)."""
+        path, data, media = insp.image(frame_id)
+        headers = {"Cache-Control": "private, max-age=3600"}
+        if path is not None:
+            return FileResponse(path, media_type=media, headers=headers)
+        return Response(data, media_type=media, headers=headers)
+
+    @app.get("/api/frames/{frame_id}/thumbnail", response_class=Response, responses={**_JPEG, **_ERRORS})
+    def thumbnail(frame_id: FrameId) -> Response:
+        return Response(insp.thumbnail(frame_id), media_type="image/jpeg",
+                        headers={"Cache-Control": "private, max-age=3600"})
+
+    @app.get("/api/frames/{frame_id}/overlay", response_model=S.Overlay, responses=_ERRORS)
+    def overlay(frame_id: FrameId) -> Response:
+        """Everything the page draws on a frame, with the checkpoints' decoder settings: ground truth,
+        predicted instances with their skeletons, poses and metrics, peaks, map geometry, timings."""
+        return _json(insp.overlay(frame_id))
+
+    @app.post("/api/frames/{frame_id}/decode", response_model=S.Prediction, responses=_ERRORS)
+    def decode(frame_id: FrameId, params: Annotated[S.DecodeParams, Body()]) -> Response:
+        """Grouping and PnP re-run on the frame's cached network output with the given settings."""
+        return _json(insp.decode(frame_id, params))
+
+    @app.get("/api/frames/{frame_id}/heatmap", response_class=Response, responses={**_PNG, **_ERRORS})
+    def heatmap(frame_id: FrameId, obj_id: ObjId,
+                keypoint: Annotated[int | None, Query(ge=0, le=1023, description="Omitted: the maximum over "
+                                                      "the object's keypoints.")] = None) -> Response:
+        """A heatmap as an 8-bit grey PNG at map resolution (value x 255); place it with the overlay's
+        ``maps[].A_img_map``."""
+        return Response(insp.heatmap_png(frame_id, obj_id, keypoint), media_type="image/png")
+
+    @app.get("/api/frames/{frame_id}/paf", response_class=Response, responses={**_PNG, **_ERRORS})
+    def paf(frame_id: FrameId, obj_id: ObjId,
+            edge: Annotated[int | None, Query(ge=0, le=1023, description="Omitted: per cell the edge of the "
+                                              "largest magnitude.")] = None) -> Response:
+        """A PAF as an RGB PNG at map resolution: R = 128 + 127 vx, G = 128 + 127 vy, B = 255 |v|."""
+        return Response(insp.paf_png(frame_id, obj_id, edge), media_type="image/png")
+
+    @app.get("/api/summary", response_model=S.Summary, responses=_ERRORS)
+    def summary() -> Response:
+        """The per-object AuC table in the paper's format and the accuracy-threshold curves."""
+        return _json(insp.summary())
+
+    return app

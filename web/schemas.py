@@ -1,0 +1,235 @@
+"""What the inspection API sends and accepts: pydantic models, frozen, ``extra="forbid"``.
+
+Everything geometric is in the frame's own image pixels (``x`` right, ``y`` down, pixel centres at
+integers), projected with the frame's exact ``K`` on the server; the page only draws it. A point is
+``[x, y]``, or ``null`` where it is missing (a keypoint not found, a point behind the camera). Poses are
+``T_cam_obj`` (BOP's ``cam_R_m2c`` / ``cam_t_m2c``, t in mm). Network maps are sent as small PNG images
+(``/heatmap``, ``/paf``) at map resolution, with the affine that puts map cells on image pixels
+(``MapInfo.A_img_map``).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SCHEMA_VERSION = 1
+
+Point = tuple[float, float]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ErrorResponse(_Model):
+    """Every error: a status and a one-line message (what was wrong, and with what)."""
+
+    status: int
+    message: str
+
+
+class DecodeParams(_Model):
+    """Decoder settings of the decode debugger: grouping and PnP re-run on the cached network output."""
+
+    peak_threshold: float = Field(0.1, ge=0.0, le=1.0, description="Heatmap peaks strictly above this.")
+    paf_score_threshold: float = Field(
+        0.05, ge=-1.0, le=1.0, description="A PAF sample supports an edge when PAF . direction exceeds this.")
+    min_fraction: float = Field(
+        0.8, ge=0.0, le=1.0, description="Accept an edge when more than this fraction of its samples support it.")
+    min_keypoints: int = Field(4, ge=1, le=64, description="Drop instances with fewer keypoints.")
+    ransac_threshold_px: float = Field(
+        8.0, gt=0.0, le=1000.0, description="PnP-RANSAC inlier threshold, input pixels of the original image.")
+    mode: Literal["paf", "heatmaps"] | None = Field(
+        None, description="paf: peaks grouped with the PAFs; heatmaps: global maximum per keypoint. None: the "
+        "checkpoint's setting.")
+    keep: Literal["best", "all"] | None = Field(
+        None, description="best: one instance per object; all: every instance. None: the checkpoint's setting.")
+
+
+class SliderSpec(_Model):
+    """One slider of the decode debugger; ``name`` is a ``DecodeParams`` field."""
+
+    name: str
+    label: str
+    min: float
+    max: float
+    step: float
+    value: float
+
+
+class MetricThreshold(_Model):
+    """When a per-instance metric counts as passed: ``value < threshold`` (``unit`` says in what)."""
+
+    name: str
+    threshold: str
+    description: str
+
+
+class ObjectInfo(_Model):
+    obj_id: int
+    name: str
+    diameter_mm: float | None
+    symmetric: bool
+    num_keypoints: int = Field(description="0 when no keypoint set is known (results or ground truth only).")
+    keypoint_names: list[str]
+    edges: list[tuple[int, int]] = Field(description="PAF edges as keypoint index pairs.")
+    has_maps: bool = Field(description="A network predicts this object: heatmaps, PAFs and peaks exist.")
+
+
+class Info(_Model):
+    schema_version: int = SCHEMA_VERSION
+    title: str
+    dataset: str = Field(description="The dataset's folder name (BOP's dataset name); never a path.")
+    source: Literal["checkpoints", "results", "ground_truth"]
+    splits: list[str]
+    num_frames: int
+    objects: list[ObjectInfo]
+    has_maps: bool
+    decode: DecodeParams | None = Field(description="The checkpoints' decoder settings (null without a network).")
+    sliders: list[SliderSpec]
+    thresholds: list[MetricThreshold]
+    box_edges: list[tuple[int, int]] = Field(description="Corner pairs of PoseGeometry.box.")
+
+
+class FrameSummary(_Model):
+    id: str = Field(description="The frame's id in every /api/frames/{frame_id} URL.")
+    split: str
+    scene_id: int
+    im_id: int
+    obj_ids: list[int] = Field(description="Objects of the frame's ground truth.")
+    num_gt: int
+    scored: bool = Field(description="Predictions were made and scored (the default decoder settings).")
+    num_pred: int | None
+    failed: int | None = Field(description="Ground-truth instances whose ADD(-S) fails (no estimate included).")
+    missed: int | None = Field(description="Ground-truth instances without any estimate.")
+    error: float | None = Field(
+        description="Worst ADD(-S) of the frame in units of its threshold (10 % of the diameter): >= 1 fails; "
+        "null when no instance has an estimate or nothing was scored.")
+
+
+class FrameList(_Model):
+    total: int = Field(description="Frames that pass the filter.")
+    scored: int = Field(description="Frames of the whole dataset scored so far.")
+    num_frames: int
+    offset: int
+    frames: list[FrameSummary]
+
+
+class PoseGeometry(_Model):
+    """A pose and what to draw of it, projected with the frame's K."""
+
+    R_cam_obj: list[list[float]]
+    t_cam_obj_mm: list[float]
+    in_front: bool = Field(description="The whole bounding box is in front of the camera.")
+    box: list[Point | None] = Field(description="8 corners of the model's bounding box (Info.box_edges).")
+    axes: list[Point | None] = Field(description="Origin, then the ends of the x, y and z axes.")
+    contour: list[list[Point]] = Field(description="Outline of the projected mesh, closed polylines.")
+
+
+class MetricValue(_Model):
+    name: Literal["ADD(-S)", "ADD-S", "2D", "MSSD", "MSPD"]
+    value: float | None = Field(description="null: no estimate matched this ground truth.")
+    unit: Literal["mm", "px"]
+    threshold: float
+    passed: bool
+
+
+class GroundTruth(_Model):
+    obj_id: int
+    gt_id: int
+    visib_fract: float | None
+    keypoints: list[Point | None] = Field(
+        description="The keypoint set projected under the ground-truth pose (the canonical pose for symmetric "
+        "objects, as the network is trained); empty without a keypoint set.")
+    pose: PoseGeometry
+    matched: int | None = Field(description="Index of the predicted instance matched to it.")
+    metrics: list[MetricValue]
+
+
+class PredictedInstance(_Model):
+    index: int
+    obj_id: int
+    score: float
+    keypoints: list[Point | None]
+    keypoint_scores: list[float | None]
+    num_keypoints: int
+    pose: PoseGeometry | None = Field(description="null: PnP failed (fewer than 4 keypoints, or no inliers).")
+    inliers: list[bool]
+    reproj_error_px: float | None
+    matched_gt_id: int | None
+    metrics: list[MetricValue]
+
+
+class PeakList(_Model):
+    """Keypoint candidates of one object: parallel lists."""
+
+    obj_id: int
+    keypoint: list[int]
+    xy: list[Point]
+    score: list[float]
+
+
+class MapInfo(_Model):
+    """The network maps of one object: ``/heatmap`` and ``/paf`` images are ``map_hw`` cells."""
+
+    obj_id: int
+    map_hw: tuple[int, int]
+    A_img_map: list[list[float]] = Field(
+        description="2x3 affine from map cell coordinates (x = column, y = row, cell centres at integers) to "
+        "image pixels.")
+
+
+class Prediction(_Model):
+    params: DecodeParams | None = Field(description="The decoder settings used (null: results CSV).")
+    instances: list[PredictedInstance]
+    ground_truth: list[GroundTruth]
+    peaks: list[PeakList]
+    timings_ms: dict[str, float] = Field(
+        description="preprocess and network (when the maps were computed), peaks_grouping, pnp, total.")
+
+
+class Overlay(_Model):
+    frame: FrameSummary
+    width: int
+    height: int
+    K: list[list[float]]
+    maps: list[MapInfo]
+    prediction: Prediction
+
+
+class AucRow(_Model):
+    """One row of the paper's table: AuC in % (PoseCNN's VOC-style) and BOP recalls (0..1)."""
+
+    key: str = Field(description="The obj_id, or 'mean'.")
+    name: str
+    add: float = Field(description="ADD(-S) AuC to 10 cm: ADD-S for symmetric objects.")
+    adds: float = Field(description="ADD-S AuC to 10 cm.")
+    proj2d: float = Field(description="2D projection AuC to 40 px.")
+    mssd: float | None = Field(description="BOP MSSD recall.")
+    mspd: float | None = Field(description="BOP MSPD recall.")
+    n: int = Field(description="Ground-truth instances.")
+
+
+class Curve(_Model):
+    obj_id: int
+    name: str
+    threshold: list[float]
+    accuracy: list[float] = Field(description="Fraction (0..1) of instances with an error <= each threshold.")
+
+
+class CurvePanel(_Model):
+    metric: Literal["ADD(-S)", "ADD-S", "2D"]
+    unit: Literal["mm", "px"]
+    max_threshold: float
+    curves: list[Curve]
+
+
+class Summary(_Model):
+    complete: bool = Field(description="Every frame is scored; until then the table covers the frames so far.")
+    scored: int
+    num_frames: int
+    table: list[AucRow] = Field(description="AuC in % (PoseCNN's VOC-style), MSSD and MSPD BOP recalls (0..1).")
+    markdown: str
+    curves: list[CurvePanel]
