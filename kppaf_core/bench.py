@@ -89,6 +89,8 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "adds": _lazy("kppaf_core._bench_metrics", "bench_adds"),
     "fps": bench_fps,
     "render": _lazy("kppaf_core._bench_render", "bench_render"),
+    "click": _lazy("kppaf_app.bench", "bench_click"),
+    "inspect": _lazy("kppaf_web.bench", "bench_inspect"),
 }
 
 

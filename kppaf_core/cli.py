@@ -545,12 +545,13 @@ def demo(
 ) -> int:
     """The demo: render a held-out synthetic test set of the three demo objects (if absent), run the shipped
     demo models on it, print the per-object AuC table and write overlay images (heatmaps, skeleton, pose,
-    ground truth dashed); then serve the results on http://HOST:PORT until Ctrl-C.
+    ground truth dashed); then serve the inspection page (as kppaf inspect) of the test set with the three
+    demo models on http://HOST:PORT until Ctrl-C.
 
     Args:
         out: Folder for the test set, the overlays and the report.
         no_serve: Stop after writing the results (no server).
-        port: Port of the results page.
+        port: Port of the inspection page (0: any free port).
         host: Address to bind; 127.0.0.1 keeps it on this machine.
         frames: Test frames to render and evaluate.
         device: cpu, cuda or cuda:N.
@@ -576,16 +577,122 @@ def demo(
     print(f"wrote {len(res['overlays'])} overlay images to {out / 'overlays'} and {out / 'index.html'}")
     if no_serve:
         return 0
-    import functools
-    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+    from kppaf_core.bop import BopDataset
+    from kppaf_core.demo import demo_model_path, demo_names
+    from kppaf_web.api import create_app
+    from kppaf_web.server import allowed_hosts_for
 
-    handler = functools.partial(SimpleHTTPRequestHandler, directory=str(out.resolve()))
-    with ThreadingHTTPServer((host, port), handler) as server:
-        print(f"serving {out.resolve()} on http://{host}:{server.server_address[1]}/ (Ctrl-C to stop)")
-        try:
-            server.serve_forever()
-        except KeyboardInterrupt:
-            pass
+    # Both splits of the demo's test set are held out (its seed), so the page browses them all.
+    app = create_app(res["dataset"], checkpoints=[demo_model_path(n) for n in demo_names()],
+                     splits=BopDataset(res["dataset"]).splits(), device=device, title="kppaf demo",
+                     allowed_hosts=allowed_hosts_for(host))
+    return _serve_page(app, host, port, f"the demo's inspection page ({res['dataset']})")
+
+
+def _serve_page(app, host: str, port: int, what: str) -> int:
+    """Serve an inspection app until Ctrl-C, printing its URL once it listens."""
+    from kppaf_web.server import is_loopback, serve
+
+    if not is_loopback(host):
+        print(f"warning: listening on {host}: anyone who can reach this machine can browse the dataset",
+              file=sys.stderr)
+    serve(app, host, port, on_ready=lambda url: print(f"serving {what} on {url} (Ctrl-C to stop)", flush=True))
+    return 0
+
+
+def inspect_(
+    *,
+    dataset: Path,
+    checkpoint: tuple[Path, ...] = (),
+    results: Path | None = None,
+    split: tuple[str, ...] = (),
+    port: int = 8000,
+    host: str = "127.0.0.1",
+    device: str = "cpu",
+    max_frames: int | None = None,
+    convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
+) -> int:
+    """Inspect predictions in the browser: a frame browser (thumbnails, filter by object, failures first,
+    keyboard navigation), overlays drawn with each frame's K (heatmaps, PAFs, peaks, skeletons, PnP poses,
+    ground truth, per-instance ADD / ADD-S / 2D / MSSD / MSPD, per-stage timings), a decode debugger that
+    re-runs grouping and PnP on the cached network output, and the per-object AuC table with
+    accuracy-threshold curves. Serves http://HOST:PORT until Ctrl-C.
+
+    Args:
+        dataset: BOP dataset root.
+        checkpoint: Run folder or checkpoint file; give several (one per object) to combine models.
+        results: A BOP results CSV to inspect instead of running a network (poses only: no maps).
+        split: Splits to browse (default: test if the dataset has it, else all). Split test is limited to
+            the frames of test_targets_bop19.json when the dataset has that file.
+        port: Port of the page (0: any free port).
+        host: Address to bind; 127.0.0.1 keeps it on this machine.
+        device: cpu, cuda or cuda:N.
+        max_frames: Browse at most this many frames.
+        convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
+            set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
+    """
+    if checkpoint and results is not None:
+        raise ValueError("give --checkpoint or --results, not both")
+    from kppaf_web.api import create_app
+    from kppaf_web.server import allowed_hosts_for
+
+    app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
+                     max_frames=max_frames, device=device, convention=convention,
+                     allowed_hosts=allowed_hosts_for(host))
+    insp = app.state.inspector
+    shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",
+             "ground_truth": "ground truth only"}[insp.source]
+    objects = ", ".join(f"{insp.names[o]} ({o})" for o in insp.obj_ids) or "none"
+    print(f"{dataset}: {insp.num_frames} frames of split(s) {', '.join(insp.splits)}; objects {objects}; {shown}")
+    return _serve_page(app, host, port, "the inspection page")
+
+
+def author(
+    mesh: Annotated[Positional[Path], arg(metavar="MESH")],
+    /,
+    *,
+    keypoints: Path | None = None,
+    port: int = 8080,
+    host: str = "127.0.0.1",
+    units: Units = "auto",
+) -> int:
+    """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
+    against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
+    symmetries, preview the training labels with an exact K, check a quality report, save, load and export
+    (BOP models_info.json, COCO keypoints). Serves http://HOST:PORT until Ctrl-C; every tab shows the same set.
+
+    Args:
+        mesh: Mesh file (PLY, OBJ + MTL + texture, STL, GLB).
+        keypoints: Keypoint-set JSON to edit: loaded if it exists, created if not; every edit is saved to it
+            within a second (the previous version kept as <name>.bak).
+        port: Port of the app (0: any free port).
+        host: Address to bind; 127.0.0.1 keeps it on this machine.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+    """
+    import signal
+    import time
+
+    from kppaf_app.server import start
+
+    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
+              file=sys.stderr)
+
+    def _stop(_signum, _frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _stop)  # a terminated server still writes its pending autosave
+    print(f"kppaf author: {mesh} on {app.url} (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    if keypoints is not None:
+        print(f"keypoints saved in {keypoints}")
     return 0
 
 
@@ -660,9 +767,11 @@ COMMANDS = {
     "validate": validate,
     "export": export,
     "symmetries": symmetries,
+    "author": author,
     "predict": predict,
     "eval": eval_,
     "demo": demo,
+    "inspect": inspect_,
     "slim": slim,
     "dataset": dataset,
     "schema": schema,
