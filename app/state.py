@@ -644,21 +644,19 @@ class AuthoringState:
     # -- history ---------------------------------------------------------------------------------------
 
     def undo(self) -> bool:
-        with self._lock:
-            if not self._undo:
-                return False
-            self._redo.append(self._doc)
-            self._doc = self._undo.pop()
-            rev = self._after_history_step()
-        self._notify(rev)
-        return True
+        return self._history_step(self._undo, self._redo)
 
     def redo(self) -> bool:
+        return self._history_step(self._redo, self._undo)
+
+    def _history_step(self, source: list, target: list) -> bool:
+        """Go back (undo) or forth (redo): the current document moves onto ``target``; False if ``source``
+        is empty."""
         with self._lock:
-            if not self._redo:
+            if not source:
                 return False
-            self._undo.append(self._doc)
-            self._doc = self._redo.pop()
+            target.append(self._doc)
+            self._doc = source.pop()
             rev = self._after_history_step()
         self._notify(rev)
         return True
