@@ -9,13 +9,26 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterator
 
+# Reading the umask means setting it: done once, at import, before any server thread could create files.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 @contextmanager
 def atomic_open(path: Path | str, mode: str = "w", **kwargs) -> Iterator[IO]:
-    """``with atomic_open(path, "wb") as f: ...``: ``path`` appears, complete, only when the block ends."""
+    """``with atomic_open(path, "wb") as f: ...``: ``path`` appears, complete, only when the block ends.
+
+    The file gets the permissions of the one it replaces, or those a plain ``open`` would give (the umask
+    applied), not the owner-only mode of a temporary file.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        try:
+            mode_bits = path.stat().st_mode & 0o7777
+        except FileNotFoundError:
+            mode_bits = 0o666 & ~_UMASK
+        os.chmod(tmp, mode_bits)
         with os.fdopen(fd, mode, **kwargs) as f:
             yield f
             f.flush()

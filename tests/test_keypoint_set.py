@@ -199,3 +199,17 @@ def test_json_path():
     assert kps.json_path(("edges", 3, 1)) == "edges[3][1]"
     assert kps.json_path(("keypoints", 2, "xyz")) == "keypoints[2].xyz"
     assert kps.json_path(()) == "(root)"
+
+
+def test_atomic_writes_keep_the_replaced_files_mode_and_honour_the_umask(tmp_path):
+    import os
+    import stat
+
+    from kppaf_core.atomic import _UMASK, atomic_write_text
+
+    new = tmp_path / "new.json"
+    atomic_write_text(new, "{}")
+    assert stat.S_IMODE(new.stat().st_mode) == 0o666 & ~_UMASK  # as open() would, not mkstemp's 0600
+    os.chmod(new, 0o640)
+    atomic_write_text(new, "{}\n")
+    assert stat.S_IMODE(new.stat().st_mode) == 0o640 and new.read_text() == "{}\n"
