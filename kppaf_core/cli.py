@@ -682,9 +682,11 @@ def author(
     def _stop(_signum, _frame):
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, _stop)  # a terminated server still writes its pending autosave
-    print(f"kppaf author: {mesh} on {app.url} (Ctrl-C to stop)", flush=True)
+    # A terminated server still writes its pending autosave. The address is printed inside the try: a
+    # signal may arrive as soon as it is out.
+    signal.signal(signal.SIGTERM, _stop)
     try:
+        print(f"kppaf author: {mesh} on {app.url} (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
