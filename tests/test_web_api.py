@@ -425,16 +425,20 @@ def test_ground_truth_only_session(tmp_path):
 
 
 def test_results_csv_session_scores_the_csv_poses(tmp_path, box_root, reference):
-    from kppaf_core.bop import write_results_csv
+    from kppaf_core.bop import PoseResult, write_results_csv
     from kppaf_core.evaluate import evaluate_frames
 
     train = [f for f in reference["frames"] if f.split == "train"]
     want = evaluate_frames(reference["predictor"], train, reference["ds"])
     csv = tmp_path / "kppaf_box-train.csv"
     write_results_csv(csv, want.estimates)
-    # BOP results name no split: frames of two splits with the same ids are ambiguous.
+    # BOP results name no split: a row for a frame id that two splits share is ambiguous.
+    ids = {s: {(f.scene_id, f.im_id) for f in reference["frames"] if f.split == s} for s in ("train", "test")}
+    scene_id, im_id = min(ids["train"] & ids["test"])
+    ambiguous = tmp_path / "ambiguous.csv"
+    write_results_csv(ambiguous, [PoseResult(scene_id, im_id, 1, 1.0, np.eye(3), np.array([0.0, 0.0, 500.0]))])
     with pytest.raises(ValueError, match="choose the split"):
-        create_app(box_root, results=csv, splits=["train", "test"])
+        create_app(box_root, results=ambiguous, splits=["train", "test"])
     app = create_app(box_root, results=csv, splits=["train"])
     with ServerThread(app) as srv, httpx.Client(base_url=srv.url) as c:
         assert app.state.inspector.wait_scored(timeout=120)
