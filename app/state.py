@@ -338,7 +338,12 @@ class AuthoringState:
         self._coalesce = coalesce
         self._redo.clear()
         self._doc = doc
-        uids = {k.uid for k in doc.keypoints}
+        return self._new_revision()
+
+    def _new_revision(self) -> int:
+        """After ``_doc`` changed (lock held): drop a selection or edge anchor whose keypoint is gone, and
+        return the next revision."""
+        uids = {k.uid for k in self._doc.keypoints}
         if self._selected not in uids:
             self._selected = None
         if self._edge_anchor not in uids:
@@ -657,7 +662,8 @@ class AuthoringState:
                 return False
             target.append(self._doc)
             self._doc = source.pop()
-            rev = self._after_history_step()
+            self._coalesce = None
+            rev = self._new_revision()
         self._notify(rev)
         return True
 
@@ -670,16 +676,6 @@ class AuthoringState:
             self._revision += 1
             rev = self._revision
         self._notify(rev)
-
-    def _after_history_step(self) -> int:
-        self._coalesce = None
-        uids = {k.uid for k in self._doc.keypoints}
-        if self._selected not in uids:
-            self._selected = None
-        if self._edge_anchor not in uids:
-            self._edge_anchor = None
-        self._revision += 1
-        return self._revision
 
     # -- files -----------------------------------------------------------------------------------------
 
