@@ -7,13 +7,11 @@ import os
 import re
 import subprocess
 import sys
-import time
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import pytest
-from conftest import REPO
+from test_web_support import wait_for_url
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
@@ -46,18 +44,7 @@ def test_demo_serves_its_results_on_localhost_only(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "demo", "--out", str(out), "--frames", "3",
                              "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     try:
-        url = None
-        deadline = time.time() + 600
-        lines = []
-        while time.time() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"on (http://127\.0\.0\.1:\d+/)", line)
-            if m:
-                url = m.group(1)
-                break
+        url, lines = wait_for_url(proc, r"on (http://127\.0\.0\.1:\d+/)", 600)
         assert url, "".join(lines)
         # The inspection page of the demo's test set with the three demo models.
         page = urllib.request.urlopen(url, timeout=30).read().decode()

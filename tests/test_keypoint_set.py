@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-import copy
-import json
 import os
 from pathlib import Path
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from test_web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+from test_web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread, scored_box_server, wait_for_url
 
 from kppaf_web.api import create_app
 from kppaf_web.server import ServerThread
@@ -39,12 +39,8 @@ def box_root(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def server(box_root):
-    from kppaf_core.bop import BopDataset
-
-    app = create_app(box_root, checkpoints=[BOX_CHECKPOINT], splits=BopDataset(box_root).splits())
-    with one_torch_thread(), ServerThread(app) as srv:
-        assert app.state.inspector.wait_scored(timeout=300)
+def server(tmp_path_factory):
+    with scored_box_server(tmp_path_factory) as (srv, _app):
         yield srv
 
 
@@ -504,18 +500,7 @@ def test_inspect_command_serves_the_page_on_localhost(box_root):
                              "--checkpoint", str(BOX_CHECKPOINT), "--split", "train", "test", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     try:
-        lines = []
-        url = None
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"serving the inspection page on (http://127\.0\.0\.1:\d+/)", line)
-            if m:
-                url = m.group(1)
-                break
+        url, lines = wait_for_url(proc, r"serving the inspection page on (http://127\.0\.0\.1:\d+/)", 120)
         assert url, "".join(lines)
         assert "6 frames" in "".join(lines) and "demo_box (1)" in "".join(lines)
         page = httpx.get(url, timeout=30).text

@@ -13,10 +13,8 @@ import httpx
 import numpy as np
 import pytest
 from browser import artifact_path
-from test_web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+from test_web_support import scored_box_server
 
-from kppaf_web.api import create_app
-from kppaf_web.server import ServerThread
 
 TIMEOUT_MS = 30_000
 LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "layer-gt", "layer-metrics",
@@ -25,12 +23,7 @@ LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-
 
 @pytest.fixture(scope="module")
 def page_server(tmp_path_factory):
-    from kppaf_core.bop import BopDataset
-
-    root = box_dataset(tmp_path_factory)
-    app = create_app(root, checkpoints=[BOX_CHECKPOINT], splits=BopDataset(root).splits())
-    with one_torch_thread(), ServerThread(app) as srv:
-        assert app.state.inspector.wait_scored(timeout=300)
+    with scored_box_server(tmp_path_factory) as (srv, _app):
         yield srv
 
 

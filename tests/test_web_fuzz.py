@@ -18,22 +18,15 @@ from schemathesis.specs.openapi.checks import (
     response_schema_conformance,
     status_code_conformance,
 )
-from test_web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+from test_web_support import scored_box_server
 
-from kppaf_web.api import create_app
-from kppaf_web.server import ServerThread
 
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
 
 @pytest.fixture(scope="module")
 def fuzz_server(tmp_path_factory):
-    from kppaf_core.bop import BopDataset
-
-    root = box_dataset(tmp_path_factory)
-    app = create_app(root, checkpoints=[BOX_CHECKPOINT], splits=BopDataset(root).splits())
-    with one_torch_thread(), ServerThread(app) as srv:
-        assert app.state.inspector.wait_scored(timeout=300)
+    with scored_box_server(tmp_path_factory) as (srv, app):
         srv.frame_id = app.state.inspector._refs[1].id
         yield srv
 

@@ -7,6 +7,8 @@ frames are rendered once per test session (about 2 s) into pytest's base tempora
 
 from __future__ import annotations
 
+import re
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -36,3 +38,34 @@ def one_torch_thread():
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextmanager
+def scored_box_server(tmp_path_factory):
+    """A real uvicorn server of the inspection app on the session's demo-box set (all splits) with the
+    demo box model, every frame predicted and scored; yields ``(server, app)``."""
+    from kppaf_core.bop import BopDataset
+    from kppaf_web.api import create_app
+    from kppaf_web.server import ServerThread
+
+    root = box_dataset(tmp_path_factory)
+    app = create_app(root, checkpoints=[BOX_CHECKPOINT], splits=BopDataset(root).splits())
+    with one_torch_thread(), ServerThread(app) as srv:
+        assert app.state.inspector.wait_scored(timeout=300)
+        yield srv, app
+
+
+def wait_for_url(proc, pattern: str, timeout_s: float) -> tuple[str | None, list[str]]:
+    """Read a server process's output until a line matches ``pattern`` (its group 1 is the URL); returns
+    the URL (None on timeout or exit) and the lines read."""
+    lines: list[str] = []
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        m = re.search(pattern, line)
+        if m:
+            return m.group(1), lines
+    return None, lines
