@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kppaf_core.mesh import LoadedMesh, barycentric, bbox_centre, diameter, sample_surface
+from kppaf_core.mesh import decimate as decimate_arrays
 from kppaf_core.render import RenderModel
 
 log = logging.getLogger(__name__)
@@ -149,61 +150,23 @@ def vertex_rgb(mesh: "trimesh.Trimesh") -> np.ndarray | None:  # noqa: F821
 
 
 def decimate(mesh: "trimesh.Trimesh", target_faces: int) -> "trimesh.Trimesh":  # noqa: F821
-    """Vertex-clustering decimation to at most ``target_faces`` faces (for display only).
-
-    Vertices are merged per cell of a cubic grid (the cell size found by bisection), faces that collapse
-    are dropped, and colour (texture or vertex colours) is kept as the mean vertex colour of each cell.
-    """
+    """:func:`kppaf_core.mesh.decimate` to at most ``target_faces`` faces (for display only), colour
+    (texture or vertex colours) kept as the mean vertex colour of each cell."""
     import trimesh
 
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = np.asarray(mesh.faces, dtype=np.int64)
-    if len(f) <= target_faces:
+    if len(mesh.faces) <= target_faces:
         return mesh
     rgb = vertex_rgb(mesh)
-    lo = v.min(axis=0)
-    tris = v[f]
-    area = 0.5 * float(np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum())
-
-    def cluster(cell: float) -> tuple[np.ndarray, np.ndarray]:
-        key = np.floor((v - lo) / cell).astype(np.int64)  # (V, 3)
-        dims = key.max(axis=0) + 1
-        flat = key[:, 0] + dims[0] * (key[:, 1] + dims[1] * key[:, 2])  # (V,) one integer per cell
-        _, inverse = np.unique(flat, return_inverse=True)
-        nf = inverse.reshape(-1)[f]  # (F, 3) faces in cell indices
-        nf = nf[(nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])]
-        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
-        return inverse.reshape(-1), nf[np.sort(first)]
-
-    # A grid of cell c gives about 2 * area / c^2 faces; start there and bisect (log scale) to the largest
-    # count not above the target.
-    guess = float(np.sqrt(2 * area / target_faces))
-    small, large = guess / 8, guess * 8
-    best = None
-    cell = guess
-    for _ in range(12):
-        inverse, kept = cluster(cell)
-        if len(kept) > target_faces:
-            small = cell
-        else:
-            large = cell
-            best = (inverse, kept)
-            if len(kept) > 0.75 * target_faces:
-                break
-        cell = float(np.sqrt(small * large))
-    if best is None:
-        best = cluster(large)
-    inverse, new_f = best
-    n = int(inverse.max()) + 1
-    counts = np.bincount(inverse, minlength=n).astype(np.float64)
-    new_v = np.stack([np.bincount(inverse, weights=v[:, i], minlength=n) for i in range(3)], axis=1) / counts[:, None]
+    new_v, new_f, inverse = decimate_arrays(mesh.vertices, mesh.faces, target_faces)
     colours = None
     if rgb is not None:
+        n = len(new_v)
+        counts = np.bincount(inverse, minlength=n).astype(np.float64)
         colours = np.stack([np.bincount(inverse, weights=rgb[:, i].astype(np.float64), minlength=n)
                             for i in range(3)], axis=1) / counts[:, None]
         colours = np.concatenate([np.rint(colours), np.full((n, 1), 255.0)], axis=1).astype(np.uint8)
     out = trimesh.Trimesh(vertices=new_v, faces=new_f, vertex_colors=colours, process=False)
-    log.info("decimated %d faces to %d for display (picking uses the full mesh)", len(f), len(new_f))
+    log.info("decimated %d faces to %d for display (picking uses the full mesh)", len(mesh.faces), len(new_f))
     return out
 
 

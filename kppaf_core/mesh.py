@@ -223,6 +223,65 @@ def diameter(vertices_mm: np.ndarray, *, exact_up_to: int = 20_000) -> float:
     return float(np.sqrt(best))
 
 
+def decimate(
+    vertices: np.ndarray, faces: np.ndarray, max_faces: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex-clustering decimation to at most ``max_faces`` faces, for display and outlines (never for
+    picking or metrics).
+
+    Vertices are merged per cell of a cubic grid (each becomes the mean of its cell; the cell size is found
+    by bisection) and faces that collapse are dropped.
+
+    Args:
+        vertices: ``(V, 3)``; faces: ``(F, 3)`` vertex indices.
+
+    Returns:
+        ``vertices (V', 3)``, ``faces (F', 3)`` and ``inverse (V,)``, the new vertex of each old one (to carry
+        per-vertex data such as colours). Unchanged (``inverse`` the identity) when ``F <= max_faces``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) <= max_faces:
+        return v, f, np.arange(len(v))
+    lo = v.min(axis=0)
+    tris = v[f]
+    area = 0.5 * float(np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum())
+
+    def cluster(cell: float) -> tuple[np.ndarray, np.ndarray]:
+        key = np.floor((v - lo) / cell).astype(np.int64)  # (V, 3)
+        dims = key.max(axis=0) + 1
+        flat = key[:, 0] + dims[0] * (key[:, 1] + dims[1] * key[:, 2])  # (V,) one integer per cell
+        _, inverse = np.unique(flat, return_inverse=True)
+        nf = inverse.reshape(-1)[f]  # (F, 3) faces in cell indices
+        nf = nf[(nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])]
+        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
+        return inverse.reshape(-1), nf[np.sort(first)]
+
+    # A grid of cell c gives about 2 * area / c^2 faces; start there and bisect (log scale) to the largest
+    # count not above the target.
+    guess = float(np.sqrt(2 * area / max_faces))
+    small, large = guess / 8, guess * 8
+    best = None
+    cell = guess
+    for _ in range(12):
+        inverse, kept = cluster(cell)
+        if len(kept) > max_faces:
+            small = cell
+        else:
+            large = cell
+            best = (inverse, kept)
+            if len(kept) > 0.75 * max_faces:
+                break
+        cell = float(np.sqrt(small * large))
+    if best is None:
+        best = cluster(large)
+    inverse, new_f = best
+    n = int(inverse.max()) + 1
+    counts = np.bincount(inverse, minlength=n).astype(np.float64)
+    new_v = np.stack([np.bincount(inverse, weights=v[:, i], minlength=n) for i in range(3)], axis=1) / counts[:, None]
+    return new_v, new_f, inverse
+
+
 def bbox_centre(vertices_mm: np.ndarray) -> np.ndarray:
     """Centre of the axis-aligned bounding box, ``(3,)``; BOP model frames have their origin here."""
     pts = np.asarray(vertices_mm, dtype=np.float64)

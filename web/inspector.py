@@ -25,6 +25,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from kppaf_core.labels import project
+from kppaf_core.mesh import decimate
 from kppaf_web import schemas as S
 
 _LOG = logging.getLogger(__name__)
@@ -65,12 +67,8 @@ class BadRequest(ValueError):
 
 
 def project_px(pts_obj_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` model points -> ``(N, 2)`` image pixels; NaN for points less than 1 mm in front of the camera."""
-    p = pts_obj_mm @ R.T + t_mm  # (N, 3) camera frame
-    uvw = p @ K.T
-    z = uvw[:, 2:]
-    uv = uvw[:, :2] / np.where(p[:, 2:] > 1.0, z, np.nan)
-    return uv
+    """``(N, 3)`` model points -> ``(N, 2)`` image pixels (``labels.project``); NaN behind the camera."""
+    return project(pts_obj_mm, R, t_mm, K)[0]
 
 
 def _points(uv: np.ndarray) -> list[S.Point | None]:
@@ -80,32 +78,6 @@ def _points(uv: np.ndarray) -> list[S.Point | None]:
 
 def _floats(values: np.ndarray) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in np.asarray(values, dtype=np.float64).tolist()]
-
-
-def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex clustering: merge vertices on a grid, drop collapsed faces, until at most ``max_faces`` remain.
-
-    The outline of the projected mesh barely changes (the grid is a small fraction of the object's size).
-    ``vertices (V, 3)``, ``faces (F, 3)`` -> the same, smaller.
-    """
-    if len(faces) <= max_faces:
-        return vertices, faces
-    extent = float(np.ptp(vertices, axis=0).max())
-    cells = 64
-    while True:
-        g = extent / cells
-        keys = np.floor((vertices - vertices.min(axis=0)) / g).astype(np.int64)  # (V, 3)
-        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.reshape(-1)
-        merged = np.zeros((len(counts), 3))
-        np.add.at(merged, inverse, vertices)
-        merged /= counts[:, None]
-        f = inverse[faces]  # (F, 3)
-        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
-        f = np.unique(np.sort(f, axis=1), axis=0)
-        if len(f) <= max_faces or cells <= 8:
-            return merged, f
-        cells //= 2
 
 
 def mesh_contour_px(vertices: np.ndarray, faces: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray,
@@ -150,7 +122,7 @@ class ObjectGeometry:
     def from_mesh(cls, vertices_mm: np.ndarray, faces: np.ndarray) -> "ObjectGeometry":
         from kppaf_core.overlay import box_corners
 
-        v, f = decimate(np.asarray(vertices_mm, np.float64), np.asarray(faces, np.int64), _CONTOUR_FACES)
+        v, f, _ = decimate(vertices_mm, faces, _CONTOUR_FACES)
         return cls(box_corners(vertices_mm), 0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f)
 
     def pose(self, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray, image_hw: tuple[int, int]) -> S.PoseGeometry:
