@@ -163,7 +163,9 @@ def test_small_preset_is_small_and_runs():
 
 
 def test_initial_background_is_near_one():
-    # The background label is ~1 almost everywhere, so the untrained net starts close to it.
+    # The background label is ~1 almost everywhere, so the untrained net starts close to it. Seeded: the
+    # bound holds for typical initialisations, and an unseeded draw made the test depend on test order.
+    torch.manual_seed(0)
     net = OpenPoseNet(tiny()).eval()
     with torch.no_grad():
         heatmaps, pafs = net(torch.rand(1, 3, 32, 32))
