@@ -87,9 +87,15 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
                       metrics=dict(raw.get("metrics", {})))
 
 
-def slim(src: Path | str, dst: Path | str) -> Path:
+def slim(src: Path | str, dst: Path | str, *, scales: tuple[float, ...] | None = None) -> Path:
     """A copy of a checkpoint with the weights only (no optimiser or scheduler state): what a trained
-    model is shipped as. It predicts and evaluates like the original; it cannot be resumed."""
+    model is shipped as. It predicts and evaluates like the original (with ``scales``: at those input
+    scales, stored as its ``decode.scales``); it cannot be resumed."""
+    import dataclasses
+
     c = load(src)
-    return save(dst, config=c.config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
+    config = c.config
+    if scales is not None:
+        config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, scales=tuple(scales)))
+    return save(dst, config=config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
                 state={"model": c.state["model"]}, metrics=c.metrics)

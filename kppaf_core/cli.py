@@ -419,6 +419,7 @@ def predict(
     device: str = "cpu",
     mode: Literal["paf", "heatmaps"] | None = None,
     keep: Literal["best", "all"] | None = None,
+    scales: tuple[float, ...] | None = None,
 ) -> int:
     """Estimate the 6D poses of the trained objects in one RGB image.
 
@@ -433,6 +434,7 @@ def predict(
         device: cpu, cuda or cuda:N.
         mode: Override the decoder: paf (grouping) or heatmaps (global maxima, the paper's ablation).
         keep: Override: best (one instance per object) or all.
+        scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
     """
     import dataclasses
 
@@ -447,7 +449,7 @@ def predict(
     if bgr is None:
         raise ValueError(f"{image}: cannot be read as an image")
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    changes = {k: v for k, v in (("mode", mode), ("keep", keep)) if v is not None}
+    changes = {k: v for k, v in (("mode", mode), ("keep", keep), ("scales", scales)) if v is not None}
     if changes:
         predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, **changes)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
@@ -479,6 +481,7 @@ def eval_(
     max_frames: int | None = None,
     convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
     keep: Literal["best", "all"] | None = None,
+    scales: tuple[float, ...] | None = None,
     vsd: bool = True,
 ) -> int:
     """Evaluate a trained model on a BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D
@@ -498,6 +501,7 @@ def eval_(
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
         keep: Override the decoder: best (one instance per object) or all.
+        scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
         vsd: Also score VSD and BOP AR (renders each estimate; needs the frames' depth images).
     """
     import dataclasses
@@ -509,8 +513,9 @@ def eval_(
 
     ds = BopDataset(dataset)
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    if keep is not None:
-        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, keep=keep)
+    changes = {k: v for k, v in (("keep", keep), ("scales", scales)) if v is not None}
+    if changes:
+        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, **changes)
     obj_ids = {o.obj_id for o in predictor.objects}
     frames = [f for f in ds.frames(split) if any(i.obj_id in obj_ids for i in f.instances)]
     if max_frames is not None:
@@ -703,17 +708,20 @@ def slim(
     /,
     *,
     out: Path,
+    scales: tuple[float, ...] | None = None,
 ) -> int:
     """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
 
     Args:
         checkpoint: Run folder or checkpoint file.
         out: The slim checkpoint to write.
+        scales: Store these inference scales (decode.scales) with the model, e.g. 1 1.5: predict, eval,
+            demo and inspect then average the maps of those input scales.
     """
     from kppaf_core import checkpoint as ckpt
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = ckpt.slim(checkpoint, out)
+    path = ckpt.slim(checkpoint, out, scales=scales)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
     return 0
 

@@ -29,6 +29,14 @@ class DecodeConfig:
     peaks: PeakConfig = field(default_factory=PeakConfig)
     group: GroupConfig = field(default_factory=GroupConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    scales: tuple[float, ...] = (1.0,)
+    """Input scales the network runs at, relative to ``data.input_hw``. The maps of every scale are
+    resampled onto the grid of ``data.input_hw`` and averaged before decoding (OpenPose's multi-scale
+    search); each scale costs one network pass."""
+
+    def __post_init__(self) -> None:
+        if not self.scales or any(not (0.25 <= float(s) <= 4.0) for s in self.scales):
+            raise ValueError(f"decode.scales {self.scales!r}: give one or more scales in [0.25, 4]")
 
 
 @dataclass(frozen=True)

@@ -137,6 +137,38 @@ def _in_image(inst, A_img_in: np.ndarray):
     return replace(inst, uv_px=apply_affine(A_img_in, inst.uv_px))
 
 
+def scaled_hw(input_hw: tuple[int, int], scale: float, stride: int) -> tuple[int, int]:
+    """``input_hw`` times ``scale``, rounded to multiples of ``stride``."""
+    return tuple(max(stride, int(round(n * scale / stride)) * stride) for n in input_hw)
+
+
+def resample_maps(maps: np.ndarray, A_src: np.ndarray, A_dst: np.ndarray, dst_hw: tuple[int, int],
+                  stride: int) -> np.ndarray:
+    """Maps on the grid of one network input -> the grid of another input of the same image.
+
+    Args:
+        maps: ``(C, Hs, Ws)`` float32 on the source input's grid (cell ``(i, j)`` centred at input pixel
+            ``j * stride + stride / 2 - 0.5``).
+        A_src, A_dst: the 2x3 image-to-input affines of the source and destination inputs.
+        dst_hw: the destination input's ``(H, W)`` in pixels.
+
+    Returns:
+        ``(C, H / stride, W / stride)``: the source maps sampled (bilinear, edges replicated) at the
+        destination cells' centres.
+    """
+    import cv2
+
+    hd, wd = dst_hw[0] // stride, dst_hw[1] // stride
+    c0 = stride / 2 - 0.5
+    jj, ii = np.meshgrid(np.arange(wd) * stride + c0, np.arange(hd) * stride + c0)
+    centres = np.stack([jj.ravel(), ii.ravel()], axis=1)  # destination input px
+    src = (apply_affine(A_src, apply_affine(invert(A_dst), centres)) - c0) / stride  # source cells
+    map_x = src[:, 0].reshape(hd, wd).astype(np.float32)
+    map_y = src[:, 1].reshape(hd, wd).astype(np.float32)
+    return np.stack([cv2.remap(m, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                     for m in np.asarray(maps, dtype=np.float32)])
+
+
 class Predictor:
     """A trained network with its objects and decoder: ``predictor(image_rgb, K) -> Prediction``."""
 
@@ -161,14 +193,16 @@ class Predictor:
         return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
                    decode_cfg=decode_cfg or c.config.decode)
 
-    def preprocess(self, image_rgb: np.ndarray) -> tuple["torch.Tensor", np.ndarray]:  # noqa: F821
-        """``(H, W, 3) uint8`` -> input tensor ``(1, 3, Hi, Wi)`` and the image-to-input affine."""
+    def preprocess(self, image_rgb: np.ndarray, input_hw: tuple[int, int] | None = None,
+                   ) -> tuple["torch.Tensor", np.ndarray]:  # noqa: F821
+        """``(H, W, 3) uint8`` -> input tensor ``(1, 3, Hi, Wi)`` and the image-to-input affine
+        (``input_hw``: default the predictor's)."""
         import cv2
         import torch
 
         if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
             raise ValueError(f"image should be (H, W, 3) uint8 RGB, got {image_rgb.shape} {image_rgb.dtype}")
-        hi, wi = self.input_hw
+        hi, wi = input_hw or self.input_hw
         A = letterbox(image_rgb.shape[:2], (hi, wi))
         img = cv2.warpAffine(image_rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                              borderValue=(114, 114, 114))
@@ -176,18 +210,35 @@ class Predictor:
         return x, A
 
     def network(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
-        """The last stage's maps for an image: ``heatmaps``, ``pafs`` (numpy), the affine, timings."""
+        """The last stage's maps for an image: ``heatmaps``, ``pafs`` (numpy), the affine, timings.
+
+        With several ``decode_cfg.scales`` the maps are the mean over the scales on the grid of
+        ``input_hw`` (the affine is ``input_hw``'s); ``preprocess`` and ``network`` sum over the scales."""
         import torch
 
-        t0 = time.perf_counter()
-        x, A = self.preprocess(image_rgb)
-        t1 = time.perf_counter()
-        with torch.inference_mode():
-            heatmaps, pafs = self.model(x)
-            hm = heatmaps[-1][0].float().cpu().numpy()  # (sum K + 1, Hm, Wm)
-            pf = pafs[-1][0].float().cpu().numpy()  # (sum 2E, Hm, Wm)
-        t2 = time.perf_counter()
-        return hm, pf, A, {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3}
+        stride = self.decode_cfg.peaks.stride
+        A = letterbox(image_rgb.shape[:2], self.input_hw)
+        hm = pf = None
+        t_pre = t_net = 0.0
+        for scale in self.decode_cfg.scales:
+            hw = self.input_hw if scale == 1.0 else scaled_hw(self.input_hw, scale, stride)
+            t0 = time.perf_counter()
+            x, A_s = self.preprocess(image_rgb, hw)
+            t1 = time.perf_counter()
+            with torch.inference_mode():
+                heatmaps, pafs = self.model(x)
+                h = heatmaps[-1][0].float().cpu().numpy()  # (sum K + 1, Hm, Wm)
+                p = pafs[-1][0].float().cpu().numpy()  # (sum 2E, Hm, Wm)
+            if hw != self.input_hw:
+                h = resample_maps(h, A_s, A, self.input_hw, stride)
+                p = resample_maps(p, A_s, A, self.input_hw, stride)
+            hm, pf = (h, p) if hm is None else (hm + h, pf + p)
+            t_pre += t1 - t0
+            t_net += time.perf_counter() - t1
+        n = len(self.decode_cfg.scales)
+        if n > 1:
+            hm, pf = hm / n, pf / n
+        return hm, pf, A, {"preprocess": t_pre * 1e3, "network": t_net * 1e3}
 
     def __call__(self, image_rgb: np.ndarray, K: np.ndarray) -> Prediction:
         K = np.asarray(K, dtype=np.float64)

@@ -176,6 +176,18 @@ def test_slim_checkpoint_predicts_like_the_full_one(tiny, tmp_path):
     b = Predictor.from_checkpoint(tmp_path / "slim.pt").network(rgb)[0]
     np.testing.assert_array_equal(a, b)
 
+    scaled = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                             str(tmp_path / "ms.pt"), "--scales", "1", "1.5"], capture_output=True, text=True,
+                            timeout=300)
+    assert scaled.returncode == 0, scaled.stderr
+    ms = ckpt.load(tmp_path / "ms.pt")
+    assert ms.config.decode.scales == (1.0, 1.5) and ms.config.model == full.config.model
+    c = Predictor.from_checkpoint(tmp_path / "ms.pt").network(rgb)[0]
+    assert c.shape == a.shape and not np.allclose(c, a, atol=1e-6)  # the 1.5 scale's maps are averaged in
+    bad = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                          str(tmp_path / "bad.pt"), "--scales", "0"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "decode.scales" in bad.stderr and not (tmp_path / "bad.pt").exists()
+
 
 def test_foreground_weight_scales_the_error_near_labels():
     import torch
