@@ -67,8 +67,10 @@ def test_multi_scale_predictor_averages_its_scales():
 
     torch = pytest.importorskip("torch")
     torch.manual_seed(0)
-    base = Predictor.from_checkpoint(BOX_CHECKPOINT)
-    assert base.decode_cfg.scales == (1.0,) and base.input_hw == (240, 320)
+    shipped = Predictor.from_checkpoint(BOX_CHECKPOINT)
+    base = Predictor(shipped.model, shipped.objects, input_hw=shipped.input_hw,
+                     decode_cfg=dataclasses.replace(shipped.decode_cfg, scales=(1.0,)))
+    assert base.input_hw == (240, 320)
     image = (np.random.default_rng(1).random((480, 640, 3)) * 255).astype(np.uint8)
 
     def with_scales(*scales):
