@@ -16,7 +16,7 @@ import numpy as np
 from kppaf_core.config import DecodeConfig
 from kppaf_core.dataset import ObjectSpec, apply_affine, invert, letterbox
 from kppaf_core.grouping import group, heatmaps_only
-from kppaf_core.peaks import find_peaks
+from kppaf_core.peaks import cell_centre_px, find_peaks, px_to_cell
 from kppaf_core.pnp import solve_instances
 
 
@@ -159,10 +159,9 @@ def resample_maps(maps: np.ndarray, A_src: np.ndarray, A_dst: np.ndarray, dst_hw
     import cv2
 
     hd, wd = dst_hw[0] // stride, dst_hw[1] // stride
-    c0 = stride / 2 - 0.5
-    jj, ii = np.meshgrid(np.arange(wd) * stride + c0, np.arange(hd) * stride + c0)
-    centres = np.stack([jj.ravel(), ii.ravel()], axis=1)  # destination input px
-    src = (apply_affine(A_src, apply_affine(invert(A_dst), centres)) - c0) / stride  # source cells
+    jj, ii = np.meshgrid(np.arange(wd), np.arange(hd))
+    centres = cell_centre_px(np.stack([jj.ravel(), ii.ravel()], axis=1), stride)  # destination input px
+    src = px_to_cell(apply_affine(A_src, apply_affine(invert(A_dst), centres)), stride)  # source cells
     map_x = src[:, 0].reshape(hd, wd).astype(np.float32)
     map_y = src[:, 1].reshape(hd, wd).astype(np.float32)
     return np.stack([cv2.remap(m, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -229,9 +228,9 @@ class Predictor:
                 heatmaps, pafs = self.model(x)
                 h = heatmaps[-1][0].float().cpu().numpy()  # (sum K + 1, Hm, Wm)
                 p = pafs[-1][0].float().cpu().numpy()  # (sum 2E, Hm, Wm)
-            if hw != self.input_hw:
-                h = resample_maps(h, A_s, A, self.input_hw, stride)
-                p = resample_maps(p, A_s, A, self.input_hw, stride)
+            if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid
+                both = resample_maps(np.concatenate([h, p]), A_s, A, self.input_hw, stride)
+                h, p = both[: len(h)], both[len(h) :]
             hm, pf = (h, p) if hm is None else (hm + h, pf + p)
             t_pre += t1 - t0
             t_net += time.perf_counter() - t1
