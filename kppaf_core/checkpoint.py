@@ -15,7 +15,7 @@ from typing import Any
 
 from kppaf_core import keypoint_set as kps
 from kppaf_core.atomic import atomic_open
-from kppaf_core.config import RunConfig, from_dict, to_dict
+from kppaf_core.config import DecodeConfig, RunConfig, from_dict, to_dict
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT_VERSION = 1
@@ -87,15 +87,13 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
                       metrics=dict(raw.get("metrics", {})))
 
 
-def slim(src: Path | str, dst: Path | str, *, scales: tuple[float, ...] | None = None) -> Path:
+def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None) -> Path:
     """A copy of a checkpoint with the weights only (no optimiser or scheduler state): what a trained
-    model is shipped as. It predicts and evaluates like the original (with ``scales``: at those input
-    scales, stored as its ``decode.scales``); it cannot be resumed."""
+    model is shipped as. It predicts and evaluates like the original (with ``decode``: with that decoder,
+    stored as its config's ``decode``: input scales, peak threshold...); it cannot be resumed."""
     import dataclasses
 
     c = load(src)
-    config = c.config
-    if scales is not None:
-        config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, scales=tuple(scales)))
+    config = c.config if decode is None else dataclasses.replace(c.config, decode=decode)
     return save(dst, config=config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
                 state={"model": c.state["model"]}, metrics=c.metrics)

@@ -420,6 +420,9 @@ def predict(
     mode: Literal["paf", "heatmaps"] | None = None,
     keep: Literal["best", "all"] | None = None,
     scales: tuple[float, ...] | None = None,
+    peak_threshold: float | None = None,
+    min_fraction: float | None = None,
+    reproj_threshold: float | None = None,
 ) -> int:
     """Estimate the 6D poses of the trained objects in one RGB image.
 
@@ -435,13 +438,15 @@ def predict(
         mode: Override the decoder: paf (grouping) or heatmaps (global maxima, the paper's ablation).
         keep: Override: best (one instance per object) or all.
         scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
+        peak_threshold: Override the heatmap value a keypoint peak must exceed.
+        min_fraction: Override the fraction of PAF samples that must support an edge.
+        reproj_threshold: Override the PnP-RANSAC inlier threshold in pixels.
     """
-    import dataclasses
-
     import cv2
     import numpy as np
 
     from kppaf_core.atomic import atomic_write_text
+    from kppaf_core.config import override_decode
     from kppaf_core.predict import Predictor
 
     Km = _parse_K(K)
@@ -449,9 +454,9 @@ def predict(
     if bgr is None:
         raise ValueError(f"{image}: cannot be read as an image")
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    changes = {k: v for k, v in (("mode", mode), ("keep", keep), ("scales", scales)) if v is not None}
-    if changes:
-        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, **changes)
+    predictor.decode_cfg = override_decode(predictor.decode_cfg, mode=mode, keep=keep, scales=scales,
+                                           peak_threshold=peak_threshold, min_fraction=min_fraction,
+                                           reproj_threshold=reproj_threshold)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
     print(f"{image}: {len(pred.instances)} instance(s)")
     for n, inst in enumerate(pred.instances):
@@ -482,6 +487,9 @@ def eval_(
     convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
     keep: Literal["best", "all"] | None = None,
     scales: tuple[float, ...] | None = None,
+    peak_threshold: float | None = None,
+    min_fraction: float | None = None,
+    reproj_threshold: float | None = None,
     vsd: bool = True,
 ) -> int:
     """Evaluate a trained model on a BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D
@@ -502,20 +510,24 @@ def eval_(
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
         keep: Override the decoder: best (one instance per object) or all.
         scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
+        peak_threshold: Override the heatmap value a keypoint peak must exceed.
+        min_fraction: Override the fraction of PAF samples that must support an edge.
+        reproj_threshold: Override the PnP-RANSAC inlier threshold in pixels.
         vsd: Also score VSD and BOP AR (renders each estimate; needs the frames' depth images).
     """
     import dataclasses
 
     from kppaf_core import checkpoint as ckpt
     from kppaf_core.bop import BopDataset
+    from kppaf_core.config import override_decode
     from kppaf_core.evaluate import evaluate_frames, format_table, write_report
     from kppaf_core.predict import Predictor
 
     ds = BopDataset(dataset)
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    changes = {k: v for k, v in (("keep", keep), ("scales", scales)) if v is not None}
-    if changes:
-        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, **changes)
+    predictor.decode_cfg = override_decode(predictor.decode_cfg, keep=keep, scales=scales,
+                                           peak_threshold=peak_threshold, min_fraction=min_fraction,
+                                           reproj_threshold=reproj_threshold)
     obj_ids = {o.obj_id for o in predictor.objects}
     frames = [f for f in ds.frames(split) if any(i.obj_id in obj_ids for i in f.instances)]
     if max_frames is not None:
@@ -709,19 +721,33 @@ def slim(
     *,
     out: Path,
     scales: tuple[float, ...] | None = None,
+    keep: Literal["best", "all"] | None = None,
+    peak_threshold: float | None = None,
+    min_fraction: float | None = None,
+    reproj_threshold: float | None = None,
 ) -> int:
     """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
+
+    The decoder options given are stored with the model (its ``decode`` config): predict, eval, demo and
+    inspect then use them.
 
     Args:
         checkpoint: Run folder or checkpoint file.
         out: The slim checkpoint to write.
-        scales: Store these inference scales (decode.scales) with the model, e.g. 1 1.5: predict, eval,
-            demo and inspect then average the maps of those input scales.
+        scales: Inference scales (decode.scales), e.g. 1 1.5: the maps of those input scales are averaged.
+        keep: best (one instance per object) or all (several instances of an object per image).
+        peak_threshold: The heatmap value a keypoint peak must exceed (decode.peaks.threshold).
+        min_fraction: The fraction of PAF samples that must support an edge (decode.group.min_fraction).
+        reproj_threshold: The PnP-RANSAC inlier threshold in pixels (decode.pnp.reproj_threshold_px).
     """
     from kppaf_core import checkpoint as ckpt
+    from kppaf_core.config import override_decode
 
+    decode = override_decode(ckpt.load(checkpoint).config.decode, keep=keep, scales=scales,
+                             peak_threshold=peak_threshold, min_fraction=min_fraction,
+                             reproj_threshold=reproj_threshold)
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = ckpt.slim(checkpoint, out, scales=scales)
+    path = ckpt.slim(checkpoint, out, decode=decode)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
     return 0
 

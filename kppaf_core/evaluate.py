@@ -137,17 +137,24 @@ def M_diameter(pts: np.ndarray) -> float:
 
 
 def _match(estimates: list, gts: list) -> list[tuple[int, int]]:
-    """Greedy one-to-one matching of estimates to ground truths of one class by translation distance."""
+    """One-to-one matching of estimates to ground truths of one class in one frame, as ``(estimate index,
+    gt index)`` pairs.
+
+    Only the ``len(gts)`` estimates with the highest ``score`` take part (BOP's rule for a known number of
+    instances: extra guesses cannot buy a match), then pairs are taken greedily by translation distance.
+    """
     if not estimates or not gts:
         return []
-    d = np.array([[np.linalg.norm(e.t_cam_obj_mm - g.t_cam_obj_mm) for g in gts] for e in estimates])
+    order = sorted(range(len(estimates)), key=lambda i: -float(estimates[i].score))  # stable: ties keep order
+    top = order[: len(gts)]
+    d = np.array([[np.linalg.norm(estimates[i].t_cam_obj_mm - g.t_cam_obj_mm) for g in gts] for i in top])
     pairs = []
     used_e, used_g = set(), set()
     for flat in np.argsort(d, axis=None, kind="stable"):
-        i, j = divmod(int(flat), len(gts))
-        if i not in used_e and j not in used_g:
-            pairs.append((i, j))
-            used_e.add(i)
+        r, j = divmod(int(flat), len(gts))
+        if r not in used_e and j not in used_g:
+            pairs.append((top[r], j))
+            used_e.add(r)
             used_g.add(j)
     return pairs
 
@@ -155,6 +162,9 @@ def _match(estimates: list, gts: list) -> list[tuple[int, int]]:
 def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, time_s: float = -1.0,
                 depth_test_mm: np.ndarray | None = None) -> tuple[list[InstanceScore], list]:
     """Scores of a frame's ground-truth instances of the evaluated objects, and its estimates as CSV rows.
+
+    Each ground truth is scored against the estimate ``_match`` pairs it with: of a class with n instances
+    in the frame, only the n highest-scored estimates count (all of them are written as rows).
 
     With the frame's depth image and renderable models, VSD is scored too (the estimate and the ground
     truth rendered alone, compared with the frame's depth as BOP 2019 does).

@@ -70,6 +70,27 @@ def test_missing_estimates_are_failures_and_matching_is_by_closeness(tiny):
     assert all(s.add_mm < 1e-6 for s in scores)
 
 
+def test_only_as_many_estimates_as_ground_truths_count_the_highest_scored(tiny):
+    ds, frames = tiny
+    models = object_models(ds, [1])
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 1)
+    (gt,) = [g for g in frame.instances if g.obj_id == 1]
+    exact, far = as_estimate(gt, score=1.0), as_estimate(gt, (300.0, 0, 0), score=2.0)
+    # The extra, exact guess does not count: the higher-scored one is the estimate.
+    (s,), rows = score_frame(frame, [exact, far], models)
+    assert s.matched and s.add_mm == pytest.approx(300.0)
+    assert len(rows) == 2  # both are written to the results CSV (BOP applies the same rule there)
+    (s,), _ = score_frame(frame, [as_estimate(gt, score=3.0), far], models)
+    assert s.add_mm < 1e-6
+    # Two instances: three estimates, the lowest-scored exact one for the second instance is not used.
+    frame2 = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    g1, g2 = [g for g in frame2.instances if g.obj_id == 1]
+    ests = [as_estimate(g1, score=5.0), as_estimate(g1, (0, 40.0, 0), score=4.0), as_estimate(g2, score=1.0)]
+    scores, _ = score_frame(frame2, ests, models)
+    errs = sorted(sc.add_mm for sc in scores)
+    assert errs[0] < 1e-6 and errs[1] > 10.0
+
+
 def test_symmetric_object_scores_adds_in_the_add_column(tiny):
     ds, frames = tiny
     models = object_models(ds, [2])

@@ -188,6 +188,21 @@ def test_slim_checkpoint_predicts_like_the_full_one(tiny, tmp_path):
                           str(tmp_path / "bad.pt"), "--scales", "0"], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "decode.scales" in bad.stderr and not (tmp_path / "bad.pt").exists()
 
+    tuned = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                            str(tmp_path / "tuned.pt"), "--keep", "best", "--peak-threshold", "0.25",
+                            "--min-fraction", "0.6", "--reproj-threshold", "12"], capture_output=True, text=True, timeout=300)
+    assert tuned.returncode == 0, tuned.stderr
+    dec, ref = ckpt.load(tmp_path / "tuned.pt").config.decode, full.config.decode
+    assert ref.keep == "all" and (dec.keep, dec.peaks.threshold, dec.group.min_fraction) == ("best", 0.25, 0.6)
+    assert dec.pnp.reproj_threshold_px == 12.0 and dec.pnp.method == ref.pnp.method
+    assert dec.peaks.refine == ref.peaks.refine and dec.scales == ref.scales
+    assert dec.group.num_samples == ref.group.num_samples
+    assert Predictor.from_checkpoint(tmp_path / "tuned.pt").decode_cfg == dec
+    for flag, value in (("--peak-threshold", "1.5"), ("--min-fraction", "-0.1"), ("--reproj-threshold", "0")):
+        bad = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                              str(tmp_path / "bad.pt"), flag, value], capture_output=True, text=True, timeout=300)
+        assert bad.returncode == 2 and flag in bad.stderr and not (tmp_path / "bad.pt").exists()
+
 
 def test_foreground_weight_scales_the_error_near_labels():
     import torch
