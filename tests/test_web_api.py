@@ -89,7 +89,13 @@ def test_info_describes_the_session_without_paths(client, box_root):
     assert len(obj["edges"]) == 12 and len(obj["keypoint_names"]) == 8
     assert {s["name"] for s in info["sliders"]} == {"peak_threshold", "paf_score_threshold", "min_fraction",
                                                   "min_keypoints", "ransac_threshold_px"}
-    assert info["decode"]["peak_threshold"] == 0.1 and info["decode"]["ransac_threshold_px"] == 8.0
+    # The decoder the checkpoint was shipped with (its own thresholds, not the library defaults).
+    from kppaf_core import checkpoint as ckpt
+
+    stored = ckpt.load(BOX_CHECKPOINT).config.decode
+    assert info["decode"]["peak_threshold"] == stored.peaks.threshold != 0.1
+    assert info["decode"]["ransac_threshold_px"] == stored.pnp.reproj_threshold_px
+    assert info["decode"]["min_fraction"] == stored.group.min_fraction and info["decode"]["keep"] == stored.keep
     assert str(box_root) not in r.text and "/tmp" not in r.text
 
 
