@@ -10,6 +10,7 @@ import json
 import logging
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -409,6 +410,51 @@ def _parse_K(values: tuple[float, ...]):
     raise ValueError(f"--K takes 4 numbers (fx fy cx cy) or 9 (row-major 3x3), got {len(values)}")
 
 
+@dataclass(frozen=True)
+class DecodeOptions:
+    """Decoder options given on the command line (``kppaf predict``, ``eval``, ``slim``); ``None`` keeps
+    the model's own setting."""
+
+    mode: Literal["paf", "heatmaps"] | None = None
+    """paf (peaks grouped with the PAFs) or heatmaps (global maxima, the paper's ablation)."""
+    keep: Literal["best", "all"] | None = None
+    """best (one instance per object) or all (several instances of an object per image)."""
+    scales: tuple[float, ...] | None = None
+    """Input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5."""
+    peak_threshold: float | None = None
+    """The heatmap value a keypoint peak must exceed (decode.peaks.threshold)."""
+    min_fraction: float | None = None
+    """The fraction of PAF samples that must support an edge (decode.group.min_fraction)."""
+    reproj_threshold: float | None = None
+    """The PnP-RANSAC inlier threshold in pixels (decode.pnp.reproj_threshold_px)."""
+
+    def apply(self, cfg: "DecodeConfig") -> "DecodeConfig":  # noqa: F821 (kppaf_core.config imports torch)
+        """``cfg`` with the options given replaced.
+
+        Raises:
+            ValueError: an option out of its range, named as on the command line.
+        """
+        if self.peak_threshold is not None and not 0.0 <= self.peak_threshold < 1.0:
+            raise ValueError(f"--peak-threshold {self.peak_threshold}: expected a heatmap value in [0, 1)")
+        if self.min_fraction is not None and not 0.0 <= self.min_fraction < 1.0:
+            raise ValueError(f"--min-fraction {self.min_fraction}: expected a fraction of the PAF samples in [0, 1)")
+        if self.reproj_threshold is not None and not self.reproj_threshold > 0.0:
+            raise ValueError(f"--reproj-threshold {self.reproj_threshold}: expected a positive number of pixels")
+        import dataclasses
+
+        rep = dataclasses.replace
+        changes = {k: v for k, v in (("mode", self.mode), ("keep", self.keep)) if v is not None}
+        if self.scales is not None:
+            changes["scales"] = tuple(float(v) for v in self.scales)
+        if self.peak_threshold is not None:
+            changes["peaks"] = rep(cfg.peaks, threshold=float(self.peak_threshold))
+        if self.min_fraction is not None:
+            changes["group"] = rep(cfg.group, min_fraction=float(self.min_fraction))
+        if self.reproj_threshold is not None:
+            changes["pnp"] = rep(cfg.pnp, reproj_threshold_px=float(self.reproj_threshold))
+        return rep(cfg, **changes) if changes else cfg
+
+
 def predict(
     image: Annotated[Positional[Path], arg(metavar="IMAGE")],
     /,
@@ -417,12 +463,7 @@ def predict(
     K: tuple[float, ...],
     out: Path | None = None,
     device: str = "cpu",
-    mode: Literal["paf", "heatmaps"] | None = None,
-    keep: Literal["best", "all"] | None = None,
-    scales: tuple[float, ...] | None = None,
-    peak_threshold: float | None = None,
-    min_fraction: float | None = None,
-    reproj_threshold: float | None = None,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Estimate the 6D poses of the trained objects in one RGB image.
 
@@ -435,18 +476,12 @@ def predict(
         K: Intrinsics of the image: fx fy cx cy, or the 9 numbers of the 3x3 matrix row-major.
         out: JSON file to write.
         device: cpu, cuda or cuda:N.
-        mode: Override the decoder: paf (grouping) or heatmaps (global maxima, the paper's ablation).
-        keep: Override: best (one instance per object) or all.
-        scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
-        peak_threshold: Override the heatmap value a keypoint peak must exceed.
-        min_fraction: Override the fraction of PAF samples that must support an edge.
-        reproj_threshold: Override the PnP-RANSAC inlier threshold in pixels.
+        decode: Decoder options in place of the model's own.
     """
     import cv2
     import numpy as np
 
     from kppaf_core.atomic import atomic_write_text
-    from kppaf_core.config import override_decode
     from kppaf_core.predict import Predictor
 
     Km = _parse_K(K)
@@ -454,9 +489,7 @@ def predict(
     if bgr is None:
         raise ValueError(f"{image}: cannot be read as an image")
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    predictor.decode_cfg = override_decode(predictor.decode_cfg, mode=mode, keep=keep, scales=scales,
-                                           peak_threshold=peak_threshold, min_fraction=min_fraction,
-                                           reproj_threshold=reproj_threshold)
+    predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
     print(f"{image}: {len(pred.instances)} instance(s)")
     for n, inst in enumerate(pred.instances):
@@ -485,12 +518,8 @@ def eval_(
     heatmaps_only: bool = False,
     max_frames: int | None = None,
     convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
-    keep: Literal["best", "all"] | None = None,
-    scales: tuple[float, ...] | None = None,
-    peak_threshold: float | None = None,
-    min_fraction: float | None = None,
-    reproj_threshold: float | None = None,
     vsd: bool = True,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Evaluate a trained model on a BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D
     projection), MSSD/MSPD recalls, the BOP results CSV and accuracy-threshold curves.
@@ -508,26 +537,19 @@ def eval_(
         max_frames: Evaluate at most this many frames.
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
-        keep: Override the decoder: best (one instance per object) or all.
-        scales: Override the input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5.
-        peak_threshold: Override the heatmap value a keypoint peak must exceed.
-        min_fraction: Override the fraction of PAF samples that must support an edge.
-        reproj_threshold: Override the PnP-RANSAC inlier threshold in pixels.
         vsd: Also score VSD and BOP AR (renders each estimate; needs the frames' depth images).
+        decode: Decoder options in place of the model's own.
     """
     import dataclasses
 
     from kppaf_core import checkpoint as ckpt
     from kppaf_core.bop import BopDataset
-    from kppaf_core.config import override_decode
     from kppaf_core.evaluate import evaluate_frames, format_table, write_report
     from kppaf_core.predict import Predictor
 
     ds = BopDataset(dataset)
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
-    predictor.decode_cfg = override_decode(predictor.decode_cfg, keep=keep, scales=scales,
-                                           peak_threshold=peak_threshold, min_fraction=min_fraction,
-                                           reproj_threshold=reproj_threshold)
+    predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     obj_ids = {o.obj_id for o in predictor.objects}
     frames = [f for f in ds.frames(split) if any(i.obj_id in obj_ids for i in f.instances)]
     if max_frames is not None:
@@ -720,11 +742,7 @@ def slim(
     /,
     *,
     out: Path,
-    scales: tuple[float, ...] | None = None,
-    keep: Literal["best", "all"] | None = None,
-    peak_threshold: float | None = None,
-    min_fraction: float | None = None,
-    reproj_threshold: float | None = None,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
 
@@ -734,20 +752,13 @@ def slim(
     Args:
         checkpoint: Run folder or checkpoint file.
         out: The slim checkpoint to write.
-        scales: Inference scales (decode.scales), e.g. 1 1.5: the maps of those input scales are averaged.
-        keep: best (one instance per object) or all (several instances of an object per image).
-        peak_threshold: The heatmap value a keypoint peak must exceed (decode.peaks.threshold).
-        min_fraction: The fraction of PAF samples that must support an edge (decode.group.min_fraction).
-        reproj_threshold: The PnP-RANSAC inlier threshold in pixels (decode.pnp.reproj_threshold_px).
+        decode: Decoder options to store in place of the run's own.
     """
     from kppaf_core import checkpoint as ckpt
-    from kppaf_core.config import override_decode
 
-    decode = override_decode(ckpt.load(checkpoint).config.decode, keep=keep, scales=scales,
-                             peak_threshold=peak_threshold, min_fraction=min_fraction,
-                             reproj_threshold=reproj_threshold)
+    stored = decode.apply(ckpt.load(checkpoint).config.decode)
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = ckpt.slim(checkpoint, out, decode=decode)
+    path = ckpt.slim(checkpoint, out, decode=stored)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
     return 0
 

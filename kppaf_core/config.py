@@ -41,40 +41,6 @@ class DecodeConfig:
             raise ValueError(f"decode.scales {self.scales!r}: give one or more scales in [0.25, 4]")
 
 
-def override_decode(
-    cfg: DecodeConfig,
-    *,
-    mode: Literal["paf", "heatmaps"] | None = None,
-    keep: Literal["best", "all"] | None = None,
-    scales: tuple[float, ...] | None = None,
-    peak_threshold: float | None = None,
-    min_fraction: float | None = None,
-    reproj_threshold: float | None = None,
-) -> DecodeConfig:
-    """``cfg`` with the given options replaced (``None`` keeps a field): what ``kppaf predict``, ``eval`` and
-    ``slim`` take on the command line.
-
-    Raises:
-        ValueError: an option out of its range, named as on the command line.
-    """
-    if peak_threshold is not None and not 0.0 <= peak_threshold < 1.0:
-        raise ValueError(f"--peak-threshold {peak_threshold}: expected a heatmap value in [0, 1)")
-    if min_fraction is not None and not 0.0 <= min_fraction < 1.0:
-        raise ValueError(f"--min-fraction {min_fraction}: expected a fraction of the PAF samples in [0, 1)")
-    if reproj_threshold is not None and not reproj_threshold > 0.0:
-        raise ValueError(f"--reproj-threshold {reproj_threshold}: expected a positive number of pixels")
-    changes = {k: v for k, v in (("mode", mode), ("keep", keep), ("scales", scales)) if v is not None}
-    if peak_threshold is not None:
-        changes["peaks"] = dataclasses.replace(cfg.peaks, threshold=float(peak_threshold))
-    if min_fraction is not None:
-        changes["group"] = dataclasses.replace(cfg.group, min_fraction=float(min_fraction))
-    if reproj_threshold is not None:
-        changes["pnp"] = dataclasses.replace(cfg.pnp, reproj_threshold_px=float(reproj_threshold))
-    if "scales" in changes:
-        changes["scales"] = tuple(float(v) for v in changes["scales"])
-    return dataclasses.replace(cfg, **changes) if changes else cfg
-
-
 @dataclass(frozen=True)
 class TrainConfig:
     """The optimisation."""
