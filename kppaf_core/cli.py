@@ -519,6 +519,7 @@ def eval_(
     max_frames: int | None = None,
     convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
     vsd: bool = True,
+    min_visib: float = 0.0,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Evaluate a trained model on a BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D
@@ -538,6 +539,8 @@ def eval_(
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
         vsd: Also score VSD and BOP AR (renders each estimate; needs the frames' depth images).
+        min_visib: Score only the ground truths at least this visible (visib_fract in scene_gt_info.json):
+            0.1 is BOP 2019's rule for test targets, 0 scores every annotated instance.
         decode: Decoder options in place of the model's own.
     """
     import dataclasses
@@ -547,6 +550,8 @@ def eval_(
     from kppaf_core.evaluate import evaluate_frames, format_table, write_report
     from kppaf_core.predict import Predictor
 
+    if not 0.0 <= min_visib <= 1.0:
+        raise ValueError(f"--min-visib {min_visib}: expected a visible fraction in [0, 1]")
     ds = BopDataset(dataset)
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
@@ -558,11 +563,13 @@ def eval_(
         raise ValueError(f"{dataset} split {split!r}: no frame shows obj_ids {sorted(obj_ids)}")
     names = {ks_oid: ks.object.name for ks, ks_oid in
              zip(ckpt.load(checkpoint).keypoint_sets, [o.obj_id for o in predictor.objects])}
-    result = evaluate_frames(predictor, frames, ds, convention=convention, progress=True, vsd=vsd)
+    result = evaluate_frames(predictor, frames, ds, convention=convention, progress=True, vsd=vsd,
+                             min_visib=min_visib)
     tables = {"paf": result.table()}
     if heatmaps_only:
         predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, mode="heatmaps")
-        tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention, progress=True).table()
+        tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention, progress=True,
+                                             min_visib=min_visib).table()
     out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
     paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
     print(format_table(tables, names))
@@ -604,6 +611,11 @@ def demo(
     res = run_demo(out, frames=frames, device=device, progress=True)
     tables = {"paf": {str(k): v for k, v in res["table"].items()}}
     text = format_table(tables, res["names"]).split("\n\nBOP")[0].rstrip() + "\n"
+    from kppaf_core.demo import DEMO_MIN_VISIB
+
+    left = ", ".join(f"{res['names'][k]} {v}" for k, v in res["left_out"].items())
+    text += (f"\nScored: the instances at least {DEMO_MIN_VISIB:.0%} visible (BOP 2019's test targets); "
+             f"annotated instances less visible, left out: {left}.\n")
     print(f"demo test set: {res['dataset']} ({frames} frames, seed 1000, never seen in training)")
     print(text)
     atomic_write_text(out / "results.md", text)
@@ -617,13 +629,14 @@ def demo(
     if no_serve:
         return 0
     from kppaf_core.bop import BopDataset
-    from kppaf_core.demo import demo_model_path, demo_names
+    from kppaf_core.demo import DEMO_MIN_VISIB, demo_model_path, demo_names
     from kppaf_web.api import create_app
     from kppaf_web.server import allowed_hosts_for
 
     # Both splits of the demo's test set are held out (its seed), so the page browses them all.
     app = create_app(res["dataset"], checkpoints=[demo_model_path(n) for n in demo_names()],
                      splits=BopDataset(res["dataset"]).splits(), device=device, title="kppaf demo",
+                     min_visib=DEMO_MIN_VISIB,
                      allowed_hosts=allowed_hosts_for(host))
     return _serve_page(app, host, port, f"the demo's inspection page ({res['dataset']})")
 
@@ -650,6 +663,7 @@ def inspect_(
     device: str = "cpu",
     max_frames: int | None = None,
     convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
+    min_visib: float = 0.0,
 ) -> int:
     """Inspect predictions in the browser: a frame browser (thumbnails, filter by object, failures first,
     keyboard navigation), overlays drawn with each frame's K (heatmaps, PAFs, peaks, skeletons, PnP poses,
@@ -669,14 +683,17 @@ def inspect_(
         max_frames: Browse at most this many frames.
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
+        min_visib: Score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
     """
     if checkpoint and results is not None:
         raise ValueError("give --checkpoint or --results, not both")
+    if not 0.0 <= min_visib <= 1.0:
+        raise ValueError(f"--min-visib {min_visib}: expected a visible fraction in [0, 1]")
     from kppaf_web.api import create_app
     from kppaf_web.server import allowed_hosts_for
 
     app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
-                     max_frames=max_frames, device=device, convention=convention,
+                     max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
                      allowed_hosts=allowed_hosts_for(host))
     insp = app.state.inspector
     shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",

@@ -812,6 +812,9 @@ if __name__ == "__main__":
 
 DEMO_TEST_SEED = 1000  # the shipped models were trained on seed 0: these frames were never seen
 DEMO_TEST_FRAMES = 36
+DEMO_MIN_VISIB = 0.1
+"""The demo scores the instances at least this visible: BOP 2019's rule for test targets (the synthetic sets'
+test_targets_bop19.json follow it); less visible ones are neither scored nor matched."""
 
 
 def demo_model_path(name: str, root: Path | None = None) -> Path:
@@ -839,11 +842,13 @@ def build_demo_test_set(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, progre
 
 
 def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8, device: str = "cpu",
-             progress: bool = False) -> dict:
+             progress: bool = False, min_visib: float = DEMO_MIN_VISIB) -> dict:
     """Build the test set if absent, evaluate every shipped demo model on it and write overlay images.
 
+    Scores the instances at least ``min_visib`` visible (``evaluate.score_frame``).
+
     Returns ``{"table": {obj_id: {ADD, ADD-S, 2D, n}}, "names": {obj_id: name}, "overlays": [paths],
-    "dataset": path}``.
+    "dataset": path, "left_out": {obj_id: annotated instances less visible than min_visib}}``.
     """
     import cv2
 
@@ -860,7 +865,7 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
     ds = BopDataset(dataset_dir)
     # Every frame of this dataset is held out (a seed the demo models never saw): both of its splits count.
     all_frames = [f for split in ds.splits() for f in ds.frames(split)]
-    table, names, written = {}, {}, []
+    table, names, written, left_out = {}, {}, [], {}
     overlay_dir = out_dir / "overlays"
     overlay_dir.mkdir(parents=True, exist_ok=True)
     for name in demo_names():
@@ -871,8 +876,10 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
         obj = predictor.objects[0]
         names[obj.obj_id] = ckpt.load(path).keypoint_sets[0].object.name
         frames_obj = [f for f in all_frames if any(i.obj_id == obj.obj_id for i in f.instances)]
-        result = evaluate_frames(predictor, frames_obj, ds)
+        result = evaluate_frames(predictor, frames_obj, ds, min_visib=min_visib)
         table[obj.obj_id] = result.table()[str(obj.obj_id)]
+        annotated = sum(i.obj_id == obj.obj_id for f in frames_obj for i in f.instances)
+        left_out[obj.obj_id] = annotated - len(result.scores)
         vertices = {obj.obj_id: load_mesh(ds.model_path(obj.obj_id), "mm").vertices_mm}
         for frame in frames_obj[:overlays]:
             rgb = frame.load_rgb()
@@ -884,4 +891,4 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
             p = overlay_dir / f"{name}_{frame.scene_id:06d}_{frame.im_id:06d}.png"
             cv2.imwrite(str(p), img[:, :, ::-1])
             written.append(p)
-    return {"table": table, "names": names, "overlays": written, "dataset": dataset_dir}
+    return {"table": table, "names": names, "overlays": written, "dataset": dataset_dir, "left_out": left_out}

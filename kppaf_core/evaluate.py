@@ -160,11 +160,15 @@ def _match(estimates: list, gts: list) -> list[tuple[int, int]]:
 
 
 def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, time_s: float = -1.0,
-                depth_test_mm: np.ndarray | None = None) -> tuple[list[InstanceScore], list]:
+                depth_test_mm: np.ndarray | None = None, min_visib: float = 0.0) -> tuple[list[InstanceScore], list]:
     """Scores of a frame's ground-truth instances of the evaluated objects, and its estimates as CSV rows.
 
     Each ground truth is scored against the estimate ``_match`` pairs it with: of a class with n instances
     in the frame, only the n highest-scored estimates count (all of them are written as rows).
+
+    ``min_visib``: ground truths less visible than this (``visib_fract`` of scene_gt_info.json) are not
+    targets: they are neither scored nor matched, as in BOP 2019, whose targets are the instances at least
+    0.1 visible. 0 scores every annotated instance (the YCB-Video toolbox's rule).
 
     With the frame's depth image and renderable models, VSD is scored too (the estimate and the ground
     truth rendered alone, compared with the frame's depth as BOP 2019 does).
@@ -173,7 +177,7 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
 
     scores, rows = [], []
     for oid, model in models.items():
-        gts = [g for g in frame.instances if g.obj_id == oid]
+        gts = target_instances(frame, oid, min_visib)
         ests = [e for e in instances if e.obj_id == oid and e.has_pose]
         for e in ests:
             rows.append(PoseResult(frame.scene_id, frame.im_id, oid, float(e.score), e.R_cam_obj, e.t_cam_obj_mm,
@@ -200,6 +204,22 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
     return scores, rows
 
 
+def target_instances(frame, obj_id: int, min_visib: float = 0.0) -> list:
+    """The ground truths of ``obj_id`` in ``frame`` that are scored: those at least ``min_visib`` visible.
+
+    Raises:
+        ValueError: ``min_visib > 0`` and an instance has no ``visib_fract`` (no scene_gt_info.json entry).
+    """
+    gts = [g for g in frame.instances if g.obj_id == obj_id]
+    if min_visib <= 0.0:
+        return gts
+    for g in gts:
+        if g.visib_fract is None:
+            raise ValueError(f"scene {frame.scene_id} image {frame.im_id} gt_id {g.gt_id}: no visib_fract in "
+                             f"scene_gt_info.json to compare with the minimum visible fraction {min_visib}")
+    return [g for g in gts if g.visib_fract >= min_visib]
+
+
 def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray | None) -> tuple[float, ...] | None:
     if depth_test_mm is None or model.render_model is None:
         return None
@@ -214,9 +234,9 @@ def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray |
 
 
 def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
-                    progress: bool = False, vsd: bool = False) -> EvalResult:
-    """Predict on frames and score every ground-truth instance of the predictor's objects (VSD too when
-    ``vsd`` and the frames have depth)."""
+                    progress: bool = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
+    """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
+    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth."""
     obj_ids = [o.obj_id for o in predictor.objects]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
                            symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
@@ -231,7 +251,7 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
         pred = predictor(rgb, frame.K)
         depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
         scores, rows = score_frame(frame, pred.instances, models, time_s=pred.timings_ms["total"] / 1e3,
-                                   depth_test_mm=depth)
+                                   depth_test_mm=depth, min_visib=min_visib)
         result.scores.extend(scores)
         result.estimates.extend(rows)
         result.image_widths.append(rgb.shape[1])

@@ -91,6 +91,33 @@ def test_only_as_many_estimates_as_ground_truths_count_the_highest_scored(tiny):
     assert errs[0] < 1e-6 and errs[1] > 10.0
 
 
+def test_ground_truths_under_the_minimum_visible_fraction_are_not_targets(tiny):
+    import dataclasses
+
+    ds, frames = tiny
+    models = object_models(ds, [1])
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    g1, g2 = [g for g in frame.instances if g.obj_id == 1]
+    hidden, seen = dataclasses.replace(g1, visib_fract=0.05), dataclasses.replace(g2, visib_fract=0.9)
+    others = tuple(g for g in frame.instances if g.obj_id != 1)
+    frame = dataclasses.replace(frame, instances=(hidden, seen) + others)
+    ests = [as_estimate(seen, score=5.0), as_estimate(hidden, score=1.0)]
+    every, _ = score_frame(frame, ests, models)
+    assert sorted(s.gt_id for s in every) == sorted([g1.gt_id, g2.gt_id])
+    (only,), rows = score_frame(frame, ests, models, min_visib=0.1)  # BOP 2019's targets
+    assert only.gt_id == g2.gt_id and only.matched and only.add_mm < 1e-6
+    assert len(rows) == 2  # every estimate is still written to the results CSV
+    # Only the target can be matched: an estimate of the hidden one is scored against it, and fails.
+    (missed,), _ = score_frame(frame, [as_estimate(hidden)], models, min_visib=0.1)
+    assert missed.gt_id == g2.gt_id and missed.add_mm > 100.0
+    (none,), _ = score_frame(frame, [], models, min_visib=0.1)
+    assert none.gt_id == g2.gt_id and not none.matched
+    unknown = dataclasses.replace(frame, instances=(dataclasses.replace(g1, visib_fract=None),))
+    with pytest.raises(ValueError, match=f"gt_id {g1.gt_id}: no visib_fract"):
+        score_frame(unknown, [], models, min_visib=0.1)
+    assert len(score_frame(unknown, [], models)[0]) == 1
+
+
 def test_symmetric_object_scores_adds_in_the_add_column(tiny):
     ds, frames = tiny
     models = object_models(ds, [2])

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from kppaf_core import checkpoint as ckpt
+from kppaf_core.bop import BopDataset
 from kppaf_core.config import RunConfig, TrainConfig, from_dict, to_dict
 from kppaf_core.dataset import DataConfig
 from kppaf_core.model import ModelConfig
@@ -146,6 +147,24 @@ def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
     assert "| object | ADD (paf) | ADD-S (paf) | 2D (paf) | ADD (heatmaps)" in ev.stdout
     out = tmp_path / "run" / "eval-test"
     assert {p.name for p in out.iterdir()} >= {"results.md", "results.json", "curves.png"}
+    # --min-visib scores only the instances at least that visible (BOP 2019's targets at 0.1): the train split
+    # has one instance 24 % visible.
+    ds = BopDataset(dataset)
+    visib = {(f.scene_id, f.im_id, i.gt_id): i.visib_fract for f in ds.frames("train") for i in f.instances}
+    key = lambda r: (r["scene_id"], r["im_id"], r["gt_id"])  # noqa: E731
+    scored = {}
+    for cut in ("0", "0.5"):
+        ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                             "--split", "train", "--no-vsd", "--min-visib", cut, "--out", str(tmp_path / cut)],
+                            capture_output=True, text=True, env=env, timeout=600)
+        assert ev.returncode == 0, ev.stdout + ev.stderr
+        scored[cut] = sorted(map(key, json.loads((tmp_path / cut / "results.json").read_text())["instances"]))
+    assert any(visib[k] < 0.5 for k in scored["0"])
+    assert scored["0.5"] == [k for k in scored["0"] if visib[k] >= 0.5]
+    bad = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                          "--min-visib", "1.5", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert bad.returncode == 2 and "--min-visib 1.5" in bad.stderr and not (tmp_path / "bad").exists()
     image = next((dataset / "test").glob("*/rgb/*.png"))
     pr = subprocess.run([*base, "predict", str(image), "--checkpoint", str(tmp_path / "run"), "--K", "600", "600",
                          "320", "240", "--out", str(tmp_path / "pred.json")], capture_output=True, text=True, env=env,

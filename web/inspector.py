@@ -202,6 +202,7 @@ class Inspector:
         max_frames: browse at most this many frames.
         device: torch device of the networks.
         convention: which objects the ADD column scores with ADD-S (see ``kppaf_core.evaluate``).
+        min_visib: score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
         cache: keep network output, predictions and ground-truth geometry per frame (off only for the
             benchmark's uncached baseline: every request then runs the network).
         cache_bytes: most bytes of cached network output; the least recently used frames are dropped.
@@ -211,13 +212,14 @@ class Inspector:
     def __init__(self, dataset_root: Path | str, *, checkpoints: Sequence[Path | str] = (),
                  results: Path | str | None = None, splits: Sequence[str] | None = None,
                  max_frames: int | None = None, device: str = "cpu",
-                 convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", cache: bool = True,
-                 cache_bytes: int = 1 << 30, title: str = "kppaf inspect") -> None:
+                 convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", min_visib: float = 0.0,
+                 cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect") -> None:
         from kppaf_core.bop import BopDataset
 
         if checkpoints and results is not None:
             raise ValueError("give checkpoints or a results CSV, not both")
         self.title = title
+        self.min_visib = float(min_visib)
         self.dataset = BopDataset(dataset_root)
         self.root = self.dataset.root.resolve()
         self.cache = cache
@@ -719,17 +721,18 @@ class Inspector:
 
     def _prediction(self, ref: _FrameRef, instances: list, peaks: list[S.PeakList], timings: dict[str, float],
                     params: S.DecodeParams | None) -> tuple[S.Prediction, _Stats, list]:
-        from kppaf_core.evaluate import _match, score_frame
+        from kppaf_core.evaluate import _match, score_frame, target_instances
 
         f = ref.frame
         hw = self.image_hw(ref)
-        scores, _ = score_frame(f, instances, self.models) if self.models else ([], [])
+        scores, _ = (score_frame(f, instances, self.models, min_visib=self.min_visib) if self.models
+                     else ([], []))
         by_gt = {(s.obj_id, s.gt_id): s for s in scores}
         # The estimate each ground truth was scored against (score_frame's own one-to-one matching).
         matched_gt: dict[int, int] = {}  # instance index -> gt_id
         for oid in self.models:
             est_idx = [n for n, e in enumerate(instances) if e.obj_id == oid and e.has_pose]
-            gts = [g for g in f.instances if g.obj_id == oid]
+            gts = target_instances(f, oid, self.min_visib)
             for i, j in _match([instances[n] for n in est_idx], gts):
                 matched_gt[est_idx[i]] = gts[j].gt_id
         gt_of_inst = {g: n for n, g in matched_gt.items()}
