@@ -54,6 +54,8 @@ class EpochSampler:
                  start_batch: int = 0):
         self.n, self.batch_size, self.seed, self.epoch = n, batch_size, seed, epoch
         self.rank, self.world_size, self.start_batch = rank, world_size, start_batch
+        if not 0 <= start_batch <= self.batches_per_epoch():
+            raise ValueError(f"start_batch {start_batch}: expected 0..{self.batches_per_epoch()} (batches an epoch)")
 
     def batches_per_epoch(self) -> int:
         return self.n // self.batch_size  # the last partial batch is dropped: every step has a full batch
@@ -211,6 +213,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, total_steps, tc))
     use_amp = tc.amp and device.startswith("cuda")
     step, epoch, metrics = 0, 0, {}
+    epoch_start = 0  # the step at which the current epoch began
     path = out_dir / ckpt.CHECKPOINT_NAME
     if resume:
         c = ckpt.load(path, map_location="cpu")
@@ -222,6 +225,13 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
         opt.load_state_dict(c.state["optimizer"])
         sched.load_state_dict(c.state["scheduler"])
         step, epoch, metrics = c.step, c.epoch, c.metrics
+        # The step at which the checkpoint's epoch began (older checkpoints: epochs of today's length).
+        epoch_start = int(c.state.get("epoch_start_step", epoch * steps_per_epoch))
+        if not 0 <= step - epoch_start <= steps_per_epoch:
+            log.warning("%s: the training split has %d frames now (%d steps an epoch), not what epoch %d began "
+                        "with: epoch %d starts again at its first batch", path, len(frames), steps_per_epoch,
+                        epoch, epoch)
+            epoch_start = step
         log.info("resumed %s at step %d (epoch %d)", path, step, epoch)
     elif path.exists():
         raise ValueError(f"{path} exists: pass --resume to continue that run, or choose another --out")
@@ -233,7 +243,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
         if di.is_main:
             ckpt.save(path, config=cfg, keypoint_sets=sets, step=step, epoch=epoch, metrics=metrics_now,
                       state={"model": model.state_dict(), "optimizer": opt.state_dict(),
-                             "scheduler": sched.state_dict()})
+                             "scheduler": sched.state_dict(), "epoch_start_step": epoch_start})
 
     bar = None
     if progress and di.is_main:
@@ -243,9 +253,9 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
     samples_per_step = tc.batch_size // di.world_size
     log_file = out_dir / "log.jsonl"
     while step < total_steps:
-        start_batch = step - epoch * steps_per_epoch
+        start_batch = step - epoch_start
         if start_batch >= steps_per_epoch:
-            epoch += 1
+            epoch, epoch_start = epoch + 1, step
             continue
         train_set.set_epoch(epoch)
         sampler = EpochSampler(len(frames), tc.batch_size, seed=tc.seed, epoch=epoch, rank=di.rank,
@@ -253,7 +263,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
         loader = DataLoader(train_set, batch_size=samples_per_step, sampler=sampler, num_workers=tc.num_workers,
                             collate_fn=_collate, drop_last=True, persistent_workers=False)
         net.train()
-        t_last, seen = time.perf_counter(), 0
+        t_last, seen, epoch_done = time.perf_counter(), 0, False
         for batch in loader:
             x = batch["image"].to(device, non_blocking=True)
             hm_gt = batch["heatmaps"].to(device, non_blocking=True)
@@ -281,10 +291,10 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
             if step >= total_steps:
                 break
         else:
-            epoch += 1
+            epoch, epoch_start, epoch_done = epoch + 1, step, True
         metrics = dict(metrics)
         metrics["loss"] = loss_value
-        if di.is_main and tc.val_frames > 0 and cfg.val_split and (step >= total_steps or step % steps_per_epoch == 0):
+        if di.is_main and tc.val_frames > 0 and cfg.val_split and (step >= total_steps or epoch_done):
             metrics["val"] = validate(model, objects, ds, cfg, device)
             log.info("step %d: validation %s", step, metrics["val"])
             with open(log_file, "a") as f:

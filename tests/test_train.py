@@ -251,3 +251,40 @@ def test_a_finished_run_can_be_extended(tiny, tmp_path):
     assert c.step == 4 and c.config.train.max_steps == 4
     bad = kppaf_train(dataset, ks_path, tmp_path / "other", "--extend-to", "4")
     assert bad.returncode == 2 and "--resume" in bad.stderr
+
+
+def test_a_run_resumed_on_a_grown_dataset_keeps_whole_epochs(tiny, tmp_path):
+    """Frames added to the dataset between runs (``kppaf synth`` extends a set): the resumed run goes on with
+    epochs of the new length, each frame once an epoch, instead of mis-counting where the epoch stands."""
+    import shutil
+
+    dataset, ks_path = tiny
+    grown = tmp_path / "bop"
+    shutil.copytree(dataset, grown)
+    first = kppaf_train(grown, ks_path, tmp_path / "run", "--train.max-steps", "4", "--train.val-frames", "0")
+    assert first.returncode == 0, first.stdout + first.stderr
+
+    def frames_with_box():
+        return sum(any(i.obj_id == 1 for i in f.instances) for f in BopDataset(grown).frames("train"))
+
+    old = frames_with_box() // 2  # steps an epoch at batch 2
+    assert ckpt.load(tmp_path / "run").epoch == 4 // old
+    for n, scene in enumerate(sorted((grown / "train").iterdir())):
+        shutil.copytree(scene, grown / "train" / f"{20 + n:06d}")
+    new = frames_with_box() // 2
+    assert new == 2 * old
+    total = 4 + 2 * new
+    more = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(tmp_path / "run"), "--resume",
+                           "--extend-to", str(total)], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert more.returncode == 0, more.stdout + more.stderr
+    rows = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    steps = [r["step"] for r in rows if "loss" in r]
+    assert steps == list(range(1, total + 1))
+    per_epoch: dict[int, int] = {}
+    for r in rows:
+        per_epoch[r["epoch"]] = per_epoch.get(r["epoch"], 0) + 1
+    epochs = [r["epoch"] for r in rows]
+    assert epochs == sorted(epochs)  # epochs only go forward
+    resumed = [per_epoch[e] for e in sorted(per_epoch) if e > 4 // old]
+    assert max(per_epoch.values()) <= new and resumed[:-1] == [new] * (len(resumed) - 1)
