@@ -87,13 +87,15 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
                       metrics=dict(raw.get("metrics", {})))
 
 
-def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None) -> Path:
+def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None, weights: dict | None = None
+         ) -> Path:
     """A copy of a checkpoint with the weights only (no optimiser or scheduler state): what a trained
     model is shipped as. It predicts and evaluates like the original (with ``decode``: with that decoder,
-    stored as its config's ``decode``: input scales, peak threshold...); it cannot be resumed."""
+    stored as its config's ``decode``: input scales, peak threshold...); it cannot be resumed. ``weights``: a
+    state dict of the same network to store instead of ``src``'s (``train.average_checkpoints``)."""
     import dataclasses
 
     c = load(src)
     config = c.config if decode is None else dataclasses.replace(c.config, decode=decode)
     return save(dst, config=config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
-                state={"model": c.state["model"]}, metrics=c.metrics)
+                state={"model": c.state["model"] if weights is None else weights}, metrics=c.metrics)

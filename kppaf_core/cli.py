@@ -755,27 +755,41 @@ def author(
 
 
 def slim(
-    checkpoint: Annotated[Positional[Path], arg(metavar="RUN")],
+    checkpoint: Annotated[Positional[tuple[Path, ...]], arg(metavar="RUN")],
     /,
     *,
     out: Path,
+    dataset: Path | None = None,
+    bn_frames: int = 256,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
 
     The decoder options given are stored with the model (its ``decode`` config): predict, eval, demo and
-    inspect then use them.
+    inspect then use them. With several RUNs of one network, their weights are averaged (a model soup) and
+    the batch-norm statistics computed again on training frames; config, objects and step are the last RUN's.
 
     Args:
-        checkpoint: Run folder or checkpoint file.
+        checkpoint: Run folder or checkpoint file; several to average them.
         out: The slim checkpoint to write.
+        dataset: With several RUNs: the training set for the batch-norm statistics (default: the last RUN's).
+        bn_frames: With several RUNs: training frames for the batch-norm statistics.
         decode: Decoder options to store in place of the run's own.
     """
     from kppaf_core import checkpoint as ckpt
 
-    stored = decode.apply(ckpt.load(checkpoint).config.decode)
+    if not checkpoint:
+        raise ValueError("give a RUN (run folder or checkpoint file)")
+    if bn_frames < 1:
+        raise ValueError(f"--bn-frames {bn_frames}: expected at least 1")
+    stored = decode.apply(ckpt.load(checkpoint[-1]).config.decode)
+    weights = None
+    if len(checkpoint) > 1:
+        from kppaf_core.train import average_checkpoints
+
+        weights = average_checkpoints(checkpoint, dataset=dataset, bn_frames=bn_frames)
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = ckpt.slim(checkpoint, out, decode=stored)
+    path = ckpt.slim(checkpoint[-1], out, decode=stored, weights=weights)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
     return 0
 

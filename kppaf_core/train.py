@@ -149,6 +149,66 @@ def check_keypoints_on_models(dataset, sets: Sequence[kps.KeypointSet], obj_ids:
                 f"dataset's model (kppaf fps {path} --out ...)")
 
 
+def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | None = None, bn_frames: int = 256,
+                        seed: int = 0) -> dict:
+    """The mean of the weights of several checkpoints of one network (a "model soup", as in SWA), with the
+    batch-norm statistics computed again on ``bn_frames`` augmented training frames (the mean of the runs'
+    statistics does not describe the averaged network). Runs that share a start, e.g. one run extended in two
+    ways, average well; unrelated runs do not.
+
+    Args:
+        paths: run folders or checkpoint files, all of the same network and objects.
+        dataset: the training set (default: the last checkpoint's ``dataset``, relative to the current folder).
+        bn_frames: training frames (of its ``train_split``) for the batch-norm statistics.
+        seed: which frames, and their augmentation.
+
+    Returns:
+        The averaged ``state_dict``.
+
+    Raises:
+        ValueError: fewer than two checkpoints, another network or other objects than the last one's (names
+            the file), or the training set is not there.
+    """
+    import torch
+
+    from kppaf_core.bop import BopDataset
+    from kppaf_core.model import OpenPoseNet
+
+    if len(paths) < 2:
+        raise ValueError(f"averaging needs two or more checkpoints, got {len(paths)}")
+    cs = [ckpt.load(p) for p in paths]
+    base = cs[-1]
+    objects_of = lambda c: (tuple(c.config.obj_ids), [ks.object.name for ks in c.keypoint_sets])  # noqa: E731
+    for p, c in zip(paths, cs):
+        if to_dict(c.config)["model"] != to_dict(base.config)["model"] or objects_of(c) != objects_of(base):
+            raise ValueError(f"{p}: another network or other objects than {paths[-1]}: only checkpoints of one "
+                             "network average")
+    state = {}
+    for k, v in base.state["model"].items():
+        state[k] = (torch.stack([c.state["model"][k].float() for c in cs]).mean(0).to(v.dtype)
+                    if v.is_floating_point() else v.clone())
+    model = OpenPoseNet(base.config.model)
+    model.load_state_dict(state)
+    if not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules()):
+        return model.state_dict()
+    root = Path(dataset if dataset is not None else base.config.dataset)
+    if not root.is_dir():
+        raise ValueError(f"{root}: the training set of {paths[-1]} is not there (paths are relative to the current "
+                         "folder); give --dataset")
+    cfg = base.config
+    frames = [f for f in BopDataset(root).frames(cfg.train_split)
+              if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+    if not frames:
+        raise ValueError(f"{root} split {cfg.train_split!r}: no frame shows obj_ids {list(cfg.obj_ids)}")
+    data = PoseDataset(frames, object_specs(base.keypoint_sets, cfg.obj_ids), data=cfg.data, labels=cfg.labels,
+                       train=True, seed=seed)
+    idx = np.random.default_rng(seed).permutation(len(frames))[:bn_frames]
+    batches = (_collate([data[int(j)] for j in idx[i : i + 8]])["image"] for i in range(0, len(idx), 8))
+    with torch.no_grad():
+        torch.optim.swa_utils.update_bn(batches, model)
+    return model.state_dict()
+
+
 def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Path, *, device: str = "cpu",
           resume: bool = False, progress: bool = False) -> dict:
     """Train a model; returns the final metrics. ``out_dir`` receives ``checkpoint.pt``, ``config.json``,

@@ -288,3 +288,49 @@ def test_a_run_resumed_on_a_grown_dataset_keeps_whole_epochs(tiny, tmp_path):
     assert epochs == sorted(epochs)  # epochs only go forward
     resumed = [per_epoch[e] for e in sorted(per_epoch) if e > 4 // old]
     assert max(per_epoch.values()) <= new and resumed[:-1] == [new] * (len(resumed) - 1)
+
+
+def test_slim_averages_several_runs_of_one_network(tiny, tmp_path):
+    """`kppaf slim A B`: the mean of the weights (a model soup) with batch-norm statistics from training frames."""
+    import shutil
+
+    import torch
+
+    dataset, ks_path = tiny
+    first = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "3", "--train.val-frames", "0")
+    assert first.returncode == 0, first.stdout + first.stderr
+    shutil.copy(tmp_path / "run" / "checkpoint.pt", tmp_path / "early.pt")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = [sys.executable, "-m", "kppaf_core.cli"]
+    more = subprocess.run([*base, "train", "--out", str(tmp_path / "run"), "--resume", "--extend-to", "6"],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert more.returncode == 0, more.stdout + more.stderr
+    soup = subprocess.run([*base, "slim", str(tmp_path / "early.pt"), str(tmp_path / "run"), "--out",
+                           str(tmp_path / "soup.pt"), "--dataset", str(dataset), "--bn-frames", "4",
+                           "--keep", "all"], capture_output=True, text=True, timeout=600, env=env)
+    assert soup.returncode == 0, soup.stdout + soup.stderr
+    a, b, s = (ckpt.load(p).state["model"] for p in (tmp_path / "early.pt", tmp_path / "run", tmp_path / "soup.pt"))
+    weights = [k for k in s if k.endswith(".weight") and s[k].dim() == 4]
+    stats = [k for k in s if k.endswith("running_mean")]
+    assert weights and stats
+    for k in weights:
+        torch.testing.assert_close(s[k], (a[k] + b[k]) / 2)
+    # Batch-norm statistics are measured again, not averaged.
+    assert any(not torch.allclose(s[k], (a[k] + b[k]) / 2) for k in stats)
+    soup_ckpt = ckpt.load(tmp_path / "soup.pt")
+    assert soup_ckpt.step == 6 and soup_ckpt.config.decode.keep == "all" and "optimizer" not in soup_ckpt.state
+    from kppaf_core.predict import Predictor
+
+    image = np.zeros((96, 128, 3), np.uint8)
+    Predictor.from_checkpoint(tmp_path / "soup.pt")(image, np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]]))
+    # Another network, or a training set that is not there: rc 2, the file named, nothing written.
+    other = kppaf_train(dataset, ks_path, tmp_path / "other", "--train.max-steps", "1", "--train.val-frames", "0",
+                        "--model.stages", "3")
+    assert other.returncode == 0, other.stdout + other.stderr
+    early, run = str(tmp_path / "early.pt"), str(tmp_path / "run")
+    for runs, says in (([early, str(tmp_path / "other")], "another network"),
+                       ([early, run, "--dataset", str(tmp_path / "nowhere")], "nowhere: the training set")):
+        bad = subprocess.run([*base, "slim", *runs, "--out", str(tmp_path / "bad.pt")], capture_output=True,
+                             text=True, timeout=600, env=env)
+        assert bad.returncode == 2 and says in bad.stderr, bad.stderr
+        assert not (tmp_path / "bad.pt").exists()
