@@ -629,7 +629,7 @@ def demo(
     if no_serve:
         return 0
     from kppaf_core.bop import BopDataset
-    from kppaf_core.demo import DEMO_MIN_VISIB, demo_model_path, demo_names
+    from kppaf_core.demo import demo_model_path, demo_names
     from kppaf_web.api import create_app
     from kppaf_web.server import allowed_hosts_for
 

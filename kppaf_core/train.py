@@ -178,7 +178,9 @@ def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | No
         raise ValueError(f"averaging needs two or more checkpoints, got {len(paths)}")
     cs = [ckpt.load(p) for p in paths]
     base = cs[-1]
-    objects_of = lambda c: (tuple(c.config.obj_ids), [ks.object.name for ks in c.keypoint_sets])  # noqa: E731
+    def objects_of(c) -> tuple:
+        return tuple(c.config.obj_ids), [ks.object.name for ks in c.keypoint_sets]
+
     for p, c in zip(paths, cs):
         if to_dict(c.config)["model"] != to_dict(base.config)["model"] or objects_of(c) != objects_of(base):
             raise ValueError(f"{p}: another network or other objects than {paths[-1]}: only checkpoints of one "
