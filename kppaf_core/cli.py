@@ -455,6 +455,11 @@ class DecodeOptions:
         return rep(cfg, **changes) if changes else cfg
 
 
+def _check_min_visib(value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"--min-visib {value}: expected a visible fraction in [0, 1]")
+
+
 def predict(
     image: Annotated[Positional[Path], arg(metavar="IMAGE")],
     /,
@@ -550,8 +555,7 @@ def eval_(
     from kppaf_core.evaluate import evaluate_frames, format_table, write_report
     from kppaf_core.predict import Predictor
 
-    if not 0.0 <= min_visib <= 1.0:
-        raise ValueError(f"--min-visib {min_visib}: expected a visible fraction in [0, 1]")
+    _check_min_visib(min_visib)
     ds = BopDataset(dataset)
     predictor = Predictor.from_checkpoint(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
@@ -687,8 +691,7 @@ def inspect_(
     """
     if checkpoint and results is not None:
         raise ValueError("give --checkpoint or --results, not both")
-    if not 0.0 <= min_visib <= 1.0:
-        raise ValueError(f"--min-visib {min_visib}: expected a visible fraction in [0, 1]")
+    _check_min_visib(min_visib)
     from kppaf_web.api import create_app
     from kppaf_web.server import allowed_hosts_for
 

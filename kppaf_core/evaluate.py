@@ -50,6 +50,7 @@ class InstanceScore:
     mssd_mm: float
     mspd_px: float
     vsd: tuple[float, ...] | None = None  # VSD error per tau (vsd.VSD_TAU_FRACTIONS), None when not scored
+    est_index: int | None = None  # the matched estimate's index in the instances given to score_frame
 
 
 @dataclass
@@ -178,7 +179,8 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
     scores, rows = [], []
     for oid, model in models.items():
         gts = target_instances(frame, oid, min_visib)
-        ests = [e for e in instances if e.obj_id == oid and e.has_pose]
+        est_idx = [n for n, e in enumerate(instances) if e.obj_id == oid and e.has_pose]
+        ests = [instances[n] for n in est_idx]
         for e in ests:
             rows.append(PoseResult(frame.scene_id, frame.im_id, oid, float(e.score), e.R_cam_obj, e.t_cam_obj_mm,
                                    time_s))
@@ -200,6 +202,7 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
                 mssd_mm=M.mssd(*args, model.pts_mm, model.symmetries),
                 mspd_px=M.mspd(*args, frame.K, model.pts_mm, model.symmetries),
                 vsd=_vsd(model, e, g, frame.K, depth_test_mm),
+                est_index=est_idx[matched[j]],
             ))
     return scores, rows
 

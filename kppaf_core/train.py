@@ -149,6 +149,11 @@ def check_keypoints_on_models(dataset, sets: Sequence[kps.KeypointSet], obj_ids:
                 f"dataset's model (kppaf fps {path} --out ...)")
 
 
+def training_frames(dataset, cfg: RunConfig) -> list:
+    """The frames of ``cfg.train_split`` that show one of the run's objects."""
+    return [f for f in dataset.frames(cfg.train_split) if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+
+
 def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | None = None, bn_frames: int = 256,
                         seed: int = 0) -> dict:
     """The mean of the weights of several checkpoints of one network (a "model soup", as in SWA), with the
@@ -178,6 +183,7 @@ def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | No
         raise ValueError(f"averaging needs two or more checkpoints, got {len(paths)}")
     cs = [ckpt.load(p) for p in paths]
     base = cs[-1]
+
     def objects_of(c) -> tuple:
         return tuple(c.config.obj_ids), [ks.object.name for ks in c.keypoint_sets]
 
@@ -198,8 +204,7 @@ def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | No
         raise ValueError(f"{root}: the training set of {paths[-1]} is not there (paths are relative to the current "
                          "folder); give --dataset")
     cfg = base.config
-    frames = [f for f in BopDataset(root).frames(cfg.train_split)
-              if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+    frames = training_frames(BopDataset(root), cfg)
     if not frames:
         raise ValueError(f"{root} split {cfg.train_split!r}: no frame shows obj_ids {list(cfg.obj_ids)}")
     data = PoseDataset(frames, object_specs(base.keypoint_sets, cfg.obj_ids), data=cfg.data, labels=cfg.labels,
@@ -259,7 +264,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
         raise ValueError(f"model.num_classes {cfg.model.num_classes} != {len(objects)} objects")
     ds = BopDataset(cfg.dataset)
     check_keypoints_on_models(ds, sets, cfg.obj_ids)
-    frames = [f for f in ds.frames(cfg.train_split) if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+    frames = training_frames(ds, cfg)
     if tc.max_train_frames is not None:
         frames = frames[: tc.max_train_frames]
     if len(frames) < tc.batch_size:

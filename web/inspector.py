@@ -721,7 +721,7 @@ class Inspector:
 
     def _prediction(self, ref: _FrameRef, instances: list, peaks: list[S.PeakList], timings: dict[str, float],
                     params: S.DecodeParams | None) -> tuple[S.Prediction, _Stats, list]:
-        from kppaf_core.evaluate import _match, score_frame, target_instances
+        from kppaf_core.evaluate import score_frame
 
         f = ref.frame
         hw = self.image_hw(ref)
@@ -729,12 +729,7 @@ class Inspector:
                      else ([], []))
         by_gt = {(s.obj_id, s.gt_id): s for s in scores}
         # The estimate each ground truth was scored against (score_frame's own one-to-one matching).
-        matched_gt: dict[int, int] = {}  # instance index -> gt_id
-        for oid in self.models:
-            est_idx = [n for n, e in enumerate(instances) if e.obj_id == oid and e.has_pose]
-            gts = target_instances(f, oid, self.min_visib)
-            for i, j in _match([instances[n] for n in est_idx], gts):
-                matched_gt[est_idx[i]] = gts[j].gt_id
+        matched_gt = {s.est_index: s.gt_id for s in scores if s.est_index is not None}  # instance index -> gt_id
         gt_of_inst = {g: n for n, g in matched_gt.items()}
 
         gt_out, failed, missed, worst = [], 0, 0, None
