@@ -23,9 +23,9 @@ from typing import Any, Callable
 
 from pydantic import Field, ValidationError, model_validator
 
-from kppaf_core import keypoint_set as kps
+from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.atomic import atomic_open, atomic_write_text
-from kppaf_core.mesh import LoadedMesh
+from kppaf_core.objects.mesh import LoadedMesh
 
 from kppaf_app.state import AuthoringState
 
@@ -123,7 +123,7 @@ def export_files(state: AuthoringState, loaded: LoadedMesh, folder: Path | str, 
     Files: ``<stem>_models_info.json`` and ``<stem>_coco.json``. Raises ``KeypointSetError`` when the set is
     invalid, ``ValueError`` when the BOP entry has no object id.
     """
-    from kppaf_core.export import export
+    from kppaf_core.objects.export import export
 
     folder = Path(folder)
     ks = state.to_keypoint_set(mesh_ref(loaded, folder / f"{stem}.json"))

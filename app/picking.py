@@ -2,7 +2,7 @@
 
 Picking never uses what the browser shows: a click's ray (viser world frame) is moved into the object
 frame through the scene node's transform (position, rotation, uniform scale) and cast against the full
-mesh with Embree (``kppaf_core.render.RenderModel``, which recomputes the hit in float64 on the face's
+mesh with Embree (``kppaf_core.data.render.RenderModel``, which recomputes the hit in float64 on the face's
 plane). Meshes of ``DECIMATE_FROM_FACES`` faces or more are decimated for display only, by vertex
 clustering, their texture baked into vertex colours.
 
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kppaf_core.mesh import LoadedMesh, barycentric, bbox_centre, diameter, sample_surface
-from kppaf_core.mesh import decimate as decimate_arrays
-from kppaf_core.render import RenderModel
+from kppaf_core.objects.mesh import LoadedMesh, barycentric, bbox_centre, diameter, sample_surface
+from kppaf_core.objects.mesh import decimate as decimate_arrays
+from kppaf_core.data.render import RenderModel
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +135,7 @@ def vertex_rgb(mesh: "trimesh.Trimesh") -> np.ndarray | None:  # noqa: F821
     None for a mesh without colour."""
     import trimesh
 
-    from kppaf_core.render import sample_texture
+    from kppaf_core.data.render import sample_texture
 
     visual = mesh.visual
     if isinstance(visual, trimesh.visual.TextureVisuals):
@@ -150,7 +150,7 @@ def vertex_rgb(mesh: "trimesh.Trimesh") -> np.ndarray | None:  # noqa: F821
 
 
 def decimate(mesh: "trimesh.Trimesh", target_faces: int) -> "trimesh.Trimesh":  # noqa: F821
-    """:func:`kppaf_core.mesh.decimate` to at most ``target_faces`` faces (for display only), colour
+    """:func:`kppaf_core.objects.mesh.decimate` to at most ``target_faces`` faces (for display only), colour
     (texture or vertex colours) kept as the mean vertex colour of each cell."""
     import trimesh
 
@@ -197,7 +197,7 @@ class MeshScene:
     @classmethod
     def prepare(cls, loaded: LoadedMesh, *, decimate_from: int = DECIMATE_FROM_FACES,
                 display_faces: int = DISPLAY_TARGET_FACES) -> "MeshScene":
-        from kppaf_core.keypoint_set import principal_axis
+        from kppaf_core.objects.keypoint_set import principal_axis
 
         mesh = loaded.mesh
         model = RenderModel.from_mesh(mesh)

@@ -16,9 +16,9 @@ from typing import Literal
 
 import numpy as np
 
-from kppaf_core.labels import LabelConfig, labels_from_poses, project
-from kppaf_core.quality import YCBV_HW, YCBV_K, look_at
-from kppaf_core.render import Light, RenderModel, render
+from kppaf_core.learning.labels import LabelConfig, labels_from_poses, project
+from kppaf_core.objects.quality import YCBV_HW, YCBV_K, look_at
+from kppaf_core.data.render import Light, RenderModel, render
 
 Show = Literal["heatmaps + PAFs", "heatmaps", "PAFs", "image"]
 SHOW_OPTIONS: tuple[str, ...] = ("heatmaps + PAFs", "heatmaps", "PAFs", "image")
@@ -133,7 +133,7 @@ def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.nd
         sigma_px, paf_width_cells: the label parameters (``LabelConfig``); stride 8.
         drop_occluded: label as ``LabelConfig(occluded="drop")`` (occluded keypoints left out).
     """
-    from kppaf_core.overlay import draw_skeleton
+    from kppaf_core.evaluation.overlay import draw_skeleton
 
     h, w = rgb.shape[:2]
     xyz = np.asarray(xyz_mm, dtype=np.float64).reshape(-1, 3)
@@ -144,7 +144,7 @@ def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.nd
         heat, paf, vis = labels_from_poses(xyz, R[None], t[None], K, edges, image_hw=(h, w), cfg=cfg,
                                            depth_mm=depth_mm if drop_occluded else None)
         uv, z = project(xyz, R, t, K)
-        from kppaf_core.labels import keypoint_visibility
+        from kppaf_core.learning.labels import keypoint_visibility
 
         seen = keypoint_visibility(uv[None], z[None], (h, w), depth_mm=depth_mm, tol_mm=cfg.occlusion_tol_mm)[0]
     else:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from kppaf_core.fps import CentreRule, centre_of, fps_keypoints
-from kppaf_core.mesh import barycentric, sample_surface
+from kppaf_core.objects.fps import CentreRule, centre_of, fps_keypoints
+from kppaf_core.objects.mesh import barycentric, sample_surface
 
 
 def fps_replace(mesh: "trimesh.Trimesh", k: int, *, seed: int = 0, num_samples: int = 100_000,  # noqa: F821

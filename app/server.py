@@ -21,9 +21,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from kppaf_core import keypoint_set as kps
-from kppaf_core.mesh import keypoint_problems, load_mesh
-from kppaf_core.overlay import PALETTE
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.objects.mesh import keypoint_problems, load_mesh
+from kppaf_core.evaluation.overlay import PALETTE
 
 from kppaf_app import persist
 from kppaf_app.picking import MeshScene, pick_sphere, transform_from_node
@@ -652,8 +652,8 @@ class AuthorApp:
         return f"added symmetry: {s.label()}"
 
     def _suggest(self) -> str:
-        from kppaf_core.mesh import sample_surface
-        from kppaf_core.symmetry import suggest_symmetries
+        from kppaf_core.objects.mesh import sample_surface
+        from kppaf_core.objects.symmetry import suggest_symmetries
 
         pts, _ = sample_surface(self.loaded.mesh, 20_000, seed=0)
         self._suggestions = suggest_symmetries(pts)
@@ -729,7 +729,7 @@ class AuthorApp:
             wxyz=vtf.SO3.from_matrix(T_obj_cam[:3, :3]).wxyz, position=T_obj_cam[:3, 3])
 
     def _quality(self) -> str:
-        from kppaf_core.quality import quality_report
+        from kppaf_core.objects.quality import quality_report
 
         doc = self.state.doc
         if len(doc.keypoints) < 2:

@@ -23,8 +23,8 @@ from typing import Any, Callable, Iterable, Literal, Sequence
 
 import numpy as np
 
-from kppaf_core import keypoint_set as kps
-from kppaf_core import symmetry as sym
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.objects import symmetry as sym
 
 log = logging.getLogger(__name__)
 

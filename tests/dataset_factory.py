@@ -1,4 +1,4 @@
-"""Writers of tiny, real datasets for tests: a BOP folder and an original YCB-Video folder.
+"""Writers of tiny, real test data: a BOP folder, an original YCB-Video folder and a raw keypoint set.
 
 Every image is a real file (PNG written with OpenCV, 16-bit depth, masks), every annotation a real JSON or
 MATLAB file, and each writer returns the ground truth it wrote so that tests can compare readers against it.
@@ -473,3 +473,17 @@ def write_tiny_ycbv(root: str | os.PathLike[str]) -> TinyYcbv:
         model_dir.mkdir(parents=True, exist_ok=True)
         np.savetxt(model_dir / "points.xyz", np.asarray(shape_of[cls].vertices) / 1000.0, fmt="%.6f")
     return TinyYcbv(root=root, frames=tuple(frames), image_sets={k: list(v) for k, v in _YCB_IMAGE_SETS.items()})
+
+
+def cube_corners_set() -> dict:
+    """A valid raw keypoint set: the 8 corners of a 100 mm cube with the paper's 12 edges."""
+    xyz = [[x, y, z] for z in (-50, 50) for x, y in ((50, 50), (-50, 50), (-50, -50), (50, -50))]
+    edges = [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]]
+    return {
+        "schema_version": 1,
+        "object": {"name": "cube", "obj_id": 1},
+        "mesh": {"file": "cube.ply", "units": "mm"},
+        "keypoints": [{"name": f"c{i}", "xyz": p} for i, p in enumerate(xyz)],
+        "edges": edges,
+        "provenance": {"method": "manual", "created": "2026-01-01T00:00:00Z", "modified": "2026-01-01T00:00:00Z"},
+    }

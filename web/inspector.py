@@ -25,8 +25,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from kppaf_core.labels import project
-from kppaf_core.mesh import decimate
+from kppaf_core.learning.labels import project
+from kppaf_core.objects.mesh import decimate
 from kppaf_web import schemas as S
 
 _LOG = logging.getLogger(__name__)
@@ -120,7 +120,7 @@ class ObjectGeometry:
 
     @classmethod
     def from_mesh(cls, vertices_mm: np.ndarray, faces: np.ndarray) -> "ObjectGeometry":
-        from kppaf_core.overlay import box_corners
+        from kppaf_core.evaluation.overlay import box_corners
 
         v, f, _ = decimate(vertices_mm, faces, _CONTOUR_FACES)
         return cls(box_corners(vertices_mm), 0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f)
@@ -143,7 +143,7 @@ class _Net:
     """One checkpoint: its predictor and the names of its objects and keypoints."""
 
     name: str
-    predictor: object  # kppaf_core.predict.Predictor
+    predictor: object  # kppaf_core.inference.predict.Predictor
     object_names: dict[int, str]
     keypoint_names: dict[int, list[str]]
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -177,7 +177,7 @@ class _Maps:
 @dataclass(frozen=True)
 class _FrameRef:
     id: str
-    frame: object  # kppaf_core.bop.Frame
+    frame: object  # kppaf_core.data.bop.Frame
 
 
 @dataclass(frozen=True)
@@ -201,7 +201,7 @@ class Inspector:
             ``test`` is restricted to the frames of ``test_targets_bop19.json`` when that file exists.
         max_frames: browse at most this many frames.
         device: torch device of the networks.
-        convention: which objects the ADD column scores with ADD-S (see ``kppaf_core.evaluate``).
+        convention: which objects the ADD column scores with ADD-S (see ``kppaf_core.evaluation.evaluate``).
         min_visib: score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
         cache: keep network output, predictions and ground-truth geometry per frame (off only for the
             benchmark's uncached baseline: every request then runs the network).
@@ -214,7 +214,7 @@ class Inspector:
                  max_frames: int | None = None, device: str = "cpu",
                  convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", min_visib: float = 0.0,
                  cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect") -> None:
-        from kppaf_core.bop import BopDataset
+        from kppaf_core.data.bop import BopDataset
 
         if checkpoints and results is not None:
             raise ValueError("give checkpoints or a results CSV, not both")
@@ -264,7 +264,7 @@ class Inspector:
         self.geometry = self._load_geometry(self.obj_ids)
         self.names = {oid: f"obj {oid}" for oid in self.obj_ids}
         if self.dataset.name == "ycbv":
-            from kppaf_core.metrics import YCBV_OBJECT_NAMES
+            from kppaf_core.evaluation.metrics import YCBV_OBJECT_NAMES
 
             self.names.update({o: n for o, n in YCBV_OBJECT_NAMES.items() if o in self.names})
         for net in self.nets:
@@ -309,8 +309,8 @@ class Inspector:
 
     @staticmethod
     def _load_net(path: Path, device: str) -> _Net:
-        from kppaf_core import checkpoint as ckpt
-        from kppaf_core.predict import Predictor
+        from kppaf_core.learning import checkpoint as ckpt
+        from kppaf_core.inference.predict import Predictor
 
         try:
             c = ckpt.load(path)  # FileNotFoundError / ValueError name the file
@@ -325,7 +325,7 @@ class Inspector:
         return _Net(path.name if path.suffix else str(path), predictor, names, kp_names)
 
     def _read_results(self, path: Path) -> dict[tuple[str, int, int], list]:
-        from kppaf_core.bop import read_results_csv
+        from kppaf_core.data.bop import read_results_csv
 
         rows = read_results_csv(path)
         where: dict[tuple[int, int], list[str]] = {}
@@ -349,7 +349,7 @@ class Inspector:
         return out
 
     def _load_models(self, obj_ids: Sequence[int], convention: str) -> dict:
-        from kppaf_core.evaluate import object_models
+        from kppaf_core.evaluation.evaluate import object_models
 
         if not obj_ids:
             return {}
@@ -357,8 +357,8 @@ class Inspector:
         return object_models(self.dataset, obj_ids, convention=convention, symmetric_by_keypoints=sym)
 
     def _load_geometry(self, obj_ids: Sequence[int]) -> dict[int, ObjectGeometry]:
-        from kppaf_core.bop import DatasetError
-        from kppaf_core.mesh import load_mesh
+        from kppaf_core.data.bop import DatasetError
+        from kppaf_core.objects.mesh import load_mesh
 
         out = {}
         for oid in obj_ids:
@@ -560,7 +560,7 @@ class Inspector:
         return out
 
     def map_infos(self, ref: _FrameRef, maps: list[_Maps] | None) -> list[S.MapInfo]:
-        from kppaf_core.dataset import compose, invert
+        from kppaf_core.learning.dataset import compose, invert
 
         if maps is None:
             return []
@@ -644,9 +644,9 @@ class Inspector:
 
     def _decode(self, ref: _FrameRef, maps: list[_Maps], params: S.DecodeParams | None):
         """Grouping and PnP of every network on its cached maps -> (core instances, peak lists, timings)."""
-        from kppaf_core.dataset import apply_affine, invert
-        from kppaf_core.peaks import find_peaks
-        from kppaf_core.predict import decode
+        from kppaf_core.learning.dataset import apply_affine, invert
+        from kppaf_core.inference.peaks import find_peaks
+        from kppaf_core.inference.predict import decode
 
         instances, peaks = [], []
         timings = {"preprocess": 0.0, "network": 0.0, "peaks_grouping": 0.0, "pnp": 0.0}
@@ -670,7 +670,7 @@ class Inspector:
         return instances, peaks, timings
 
     def _results_instances(self, ref: _FrameRef):
-        from kppaf_core.predict import PredictedInstance
+        from kppaf_core.inference.predict import PredictedInstance
 
         rows = (self._results or {}).get((ref.frame.split, ref.frame.scene_id, ref.frame.im_id), [])
         out = [PredictedInstance(r.obj_id, np.zeros((0, 2)), np.zeros(0), r.score, r.R, r.t_mm, np.zeros(0, bool),
@@ -680,7 +680,7 @@ class Inspector:
 
     def _ground_truth(self, ref: _FrameRef):
         """Per GT instance: (instance, pose geometry, projected keypoints); cached, the ground truth is fixed."""
-        from kppaf_core.dataset import frame_keypoints
+        from kppaf_core.learning.dataset import frame_keypoints
 
         with self._lock:
             cached = self._gt_cache.get(ref.id)
@@ -721,7 +721,7 @@ class Inspector:
 
     def _prediction(self, ref: _FrameRef, instances: list, peaks: list[S.PeakList], timings: dict[str, float],
                     params: S.DecodeParams | None) -> tuple[S.Prediction, _Stats, list]:
-        from kppaf_core.evaluate import score_frame
+        from kppaf_core.evaluation.evaluate import score_frame
 
         f = ref.frame
         hw = self.image_hw(ref)
@@ -815,8 +815,8 @@ class Inspector:
 
     def summary(self) -> S.Summary:
         """The per-object AuC table (the paper's format) and accuracy-threshold curves of the frames scored."""
-        from kppaf_core import metrics as M
-        from kppaf_core.evaluate import EvalResult, format_table
+        from kppaf_core.evaluation import metrics as M
+        from kppaf_core.evaluation.evaluate import EvalResult, format_table
 
         with self._lock:
             ids = [r.id for r in self._refs if r.id in self._scores]

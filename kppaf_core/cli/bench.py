@@ -1,0 +1,106 @@
+"""Benchmarks: each figure is measured together with a baseline in the same run, and reported with the
+ratio, because the machines this runs on are shared and noisy (absolute times mean little).
+
+Run with ``kppaf bench [--quick] [--json FILE]``. Timings are single-threaded medians.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BenchEntry:
+    name: str
+    value: float
+    unit: str
+    target: float | None
+    baseline_name: str
+    baseline_value: float
+    ratio: float  # baseline / value: how many times faster than the baseline
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def meets_target(self) -> bool | None:
+        return None if self.target is None else self.value <= self.target
+
+
+def median_ms(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm up caches and lazy imports
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def fps_reference(pts: np.ndarray, k: int, start: np.ndarray) -> np.ndarray:
+    """Farthest-point sampling written for clarity: float64, a fresh N x 3 temporary per pick."""
+    min_d = np.linalg.norm(pts - start, axis=1)
+    chosen = [int(np.argmax(min_d))]
+    min_d = np.full(len(pts), np.inf)
+    for _ in range(k - 1):
+        d = np.linalg.norm(pts - pts[chosen[-1]], axis=1)
+        min_d = np.minimum(min_d, d)
+        chosen.append(int(np.argmax(min_d)))
+    return np.array(chosen)
+
+
+def bench_fps(quick: bool = False) -> BenchEntry:
+    """8 keypoints from 1,000,000 surface samples (target: at most 50 ms on one core)."""
+    import trimesh
+
+    from kppaf_core.objects.fps import farthest_point_sampling
+    from kppaf_core.objects.mesh import sample_surface
+
+    mesh = trimesh.creation.box(extents=(120.0, 80.0, 50.0))
+    pts, _ = sample_surface(mesh.subdivide().subdivide(), 1_000_000, seed=0)
+    pts32 = pts.astype(np.float32)
+    start = np.zeros(3)
+    ours = farthest_point_sampling(pts32, 8, start=start)
+    if not np.array_equal(ours, fps_reference(pts, 8, start)):
+        # Both pick by exact argmax; float32 vs float64 can only differ on near-ties.
+        raise AssertionError("FPS and its reference disagree on the benchmark points")
+    repeats = 3 if quick else 11
+    value = median_ms(lambda: farthest_point_sampling(pts32, 8, start=start), repeats)
+    base = median_ms(lambda: fps_reference(pts, 8, start), max(2, repeats // 3))
+    return BenchEntry("fps_8_of_1M", value, "ms", 50.0, "fps_reference_float64", base, base / value)
+
+
+def _lazy(module: str, name: str) -> Callable[[bool], BenchEntry]:
+    """A benchmark defined in another module (which imports this one for BenchEntry)."""
+    def run(quick: bool) -> BenchEntry:
+        import importlib
+
+        return getattr(importlib.import_module(module), name)(quick)
+
+    return run
+
+
+BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
+    "decode": _lazy("kppaf_core.cli.bench_decode", "bench_decode"),
+    "labels": _lazy("kppaf_core.cli.bench_labels", "bench_labels"),
+    "adds": _lazy("kppaf_core.cli.bench_metrics", "bench_adds"),
+    "fps": bench_fps,
+    "render": _lazy("kppaf_core.cli.bench_render", "bench_render"),
+    "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
+    "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
+}
+
+
+def run(names: list[str] | None = None, *, quick: bool = False) -> list[BenchEntry]:
+    """Run the named benchmarks (all by default) on one thread."""
+    from threadpoolctl import threadpool_limits
+
+    selected = names or list(BENCHMARKS)
+    unknown = [n for n in selected if n not in BENCHMARKS]
+    if unknown:
+        raise ValueError(f"unknown benchmarks {unknown}; choose from {list(BENCHMARKS)}")
+    with threadpool_limits(1):
+        return [BENCHMARKS[n](quick) for n in selected]

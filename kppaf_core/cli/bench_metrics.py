@@ -1,0 +1,98 @@
+"""Benchmark: ADD-S for 100,000 poses with a 2,600-point model (the size of a YCB-V evaluation per object).
+
+Ours: one :class:`~kppaf_core.evaluation.metrics.ModelPoints` (KD-tree built once on the model frame points) and
+:func:`~kppaf_core.evaluation.metrics.adds_many` over the batch. Baseline: the bop_toolkit recipe, a KD-tree built on
+the estimated-posed points at every call. Both are measured on real batches smaller than 100,000 and
+scaled linearly to 100,000 poses (hence ``_extrapolated`` in the name); the per-pose work is independent, so
+the scaling is linear up to noise. Run it through ``kppaf.bench.run`` (single-threaded).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from kppaf_core.cli.bench import BenchEntry, median_ms
+from kppaf_core.evaluation.metrics import ModelPoints, adds_many
+
+N_POINTS = 2600
+N_POSES_REPORTED = 100_000
+
+
+def _model_points(n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) mm: points on an ellipsoid surface with semi-axes 60, 40, 25 mm (a box-sized object)."""
+    p = rng.normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True) * np.array([60.0, 40.0, 25.0])
+
+
+def _random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3, 3) uniformly random rotations (QR of Gaussian matrices with the sign fixed)."""
+    Q, Rr = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    Q = Q * np.sign(np.diagonal(Rr, axis1=1, axis2=2))[:, None, :]
+    Q[np.linalg.det(Q) < 0, :, 0] *= -1
+    return Q
+
+
+def _small_rotations(n: int, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3, 3) rotations by Rodrigues' formula from Gaussian rotation vectors."""
+    w = rng.normal(size=(n, 3)) * sigma_rad
+    theta = np.linalg.norm(w, axis=1)[:, None, None]
+    k = w / np.maximum(theta[:, :, 0], 1e-12)
+    Kx = np.zeros((n, 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx = Kx - Kx.transpose(0, 2, 1)
+    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
+
+
+def _poses(B: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """B estimate / truth pairs: 90 % near the truth (~6 deg, ~20 mm), 10 % failures (random rotation)."""
+    R_gt = _random_rotations(B, rng)
+    t_gt = rng.normal(size=(B, 3)) * 50.0 + [0.0, 0.0, 800.0]
+    R_est = _small_rotations(B, 0.1, rng) @ R_gt
+    t_est = t_gt + rng.normal(size=(B, 3)) * 20.0
+    fail = rng.random(B) < 0.1
+    R_est[fail] = _random_rotations(int(fail.sum()), rng)
+    t_est[fail] += rng.normal(size=(int(fail.sum()), 3)) * 200.0
+    return R_est, t_est, R_gt, t_gt
+
+
+def adds_rebuild_per_call(R_est, t_est, R_gt, t_gt, pts: np.ndarray) -> np.ndarray:
+    """(B,) ADD-S as bop_toolkit computes it: a KD-tree on the estimated-posed points at every call."""
+    out = np.empty(len(R_est))
+    for i in range(len(R_est)):
+        est = pts @ R_est[i].T + t_est[i]
+        gt = pts @ R_gt[i].T + t_gt[i]
+        d, _ = cKDTree(est).query(gt, k=1)
+        out[i] = d.mean()
+    return out
+
+
+def bench_adds(quick: bool = False) -> BenchEntry:
+    """ADD-S of 100,000 poses with a 2,600-point model, seconds (extrapolated from a measured batch)."""
+    rng = np.random.default_rng(0)
+    pts = _model_points(N_POINTS, rng)
+    B_ours, B_base, repeats = (200, 100, 3) if quick else (5000, 1000, 3)
+    R_est, t_est, R_gt, t_gt = _poses(B_ours, rng)
+
+    # Exactness first: the tree-once path must give the rebuild-per-call numbers.
+    ours = adds_many(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], ModelPoints(pts))
+    ref = adds_rebuild_per_call(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts)
+    if not np.allclose(ours, ref, rtol=0.0, atol=1e-9):
+        raise AssertionError(f"ADD-S tree-once and rebuild-per-call disagree by {np.abs(ours - ref).max():.3g} mm")
+
+    # The tree build is inside the timed call: one per object, as an evaluation would do it.
+    ms = median_ms(lambda: adds_many(R_est, t_est, R_gt, t_gt, ModelPoints(pts)), repeats)
+    base_ms = median_ms(
+        lambda: adds_rebuild_per_call(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts), repeats
+    )
+    value_s = ms / B_ours * N_POSES_REPORTED / 1e3
+    base_s = base_ms / B_base * N_POSES_REPORTED / 1e3
+    return BenchEntry(
+        "adds_100k_poses_2600pts_extrapolated",
+        value_s,
+        "s",
+        None,
+        "adds_kdtree_rebuilt_per_call_bop_toolkit",
+        base_s,
+        base_s / value_s,
+    )

@@ -1,0 +1,886 @@
+"""The ``kppaf`` command: one entry point, one subcommand per job, each with ``--help``.
+
+This is an edge of the product: it prints, reads arguments and sets exit codes; the work is done by the
+core modules it calls. Exit codes: 0 success, 1 the input has problems (``validate``), 2 an error.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+from tyro.conf import Positional, arg
+
+from kppaf_core import __version__
+
+Units = Literal["auto", "mm", "m"]
+REPO_KEYPOINT_SETS = Path(__file__).resolve().parents[2] / "keypoint_sets"
+
+
+def _rel_mesh_ref(mesh: Path, out: Path) -> str:
+    """How a keypoint set at ``out`` names ``mesh``: relative to the set's folder, with forward slashes."""
+    return Path(os.path.relpath(mesh.resolve(), out.resolve().parent)).as_posix()
+
+
+def resolve_mesh(ks_path: Path, file_ref: str) -> Path:
+    """The mesh a keypoint set refers to (``mesh.file`` is relative to the set's folder)."""
+    return (ks_path.parent / file_ref).resolve()
+
+
+def fps(
+    mesh: Annotated[Positional[Path], arg(metavar="MESH")],
+    /,
+    *,
+    out: Path,
+    k: Annotated[int, arg(aliases=("-k",))] = 8,
+    seed: int = 0,
+    centre: Literal["bbox", "mean"] = "bbox",
+    samples: int = 100_000,
+    units: Units = "auto",
+    name: str | None = None,
+    obj_id: int | None = None,
+) -> int:
+    """Farthest-point sample keypoints on a mesh and write a complete, valid keypoint set.
+
+    The set gets the default PAF graph (an upper and a lower polygon joined by vertical edges) and no
+    symmetries; refine it in the authoring app, add symmetries with `kppaf symmetries`. An existing file at
+    --out is kept as <name>.bak.
+
+    Args:
+        mesh: Mesh file (PLY, OBJ + MTL + texture, STL, GLB).
+        out: Keypoint-set JSON to write.
+        k: Number of keypoints (at least 4; the paper uses 8).
+        seed: Seed of the surface sampling (the result is deterministic for a seed).
+        centre: Where sampling starts: bounding-box centre (PVNet) or vertex mean (GDRNPP).
+        samples: Number of area-weighted surface samples to choose from.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+        name: Object name (default: the mesh file's stem, or its folder's name for generic stems).
+        obj_id: BOP object id, if the object is in a BOP dataset.
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.fps import fps_keypoint_set
+    from kppaf_core.objects.mesh import keypoint_problems, load_mesh
+
+    loaded = load_mesh(mesh, units)
+    if loaded.detected and loaded.file_units == "m":
+        print(f"note: {mesh} has an extent under 2 units: taken as metres and converted to mm")
+    if name is None:
+        name = mesh.parent.name if mesh.stem in ("textured", "mesh", "model", "google_16k") else mesh.stem
+    ks = fps_keypoint_set(loaded, k, seed=seed, num_samples=samples, centre=centre, name=name, obj_id=obj_id,
+                          mesh_file=_rel_mesh_ref(mesh, out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    had_file = out.exists()
+    kps.save(ks, out)
+    problems = keypoint_problems(kps.load(out), loaded)
+    print(f"wrote {out}: {len(ks.keypoints)} keypoints, {len(ks.edges)} edges (seed {seed}, centre {centre})")
+    if had_file:
+        print(f"previous version kept as {kps.backup_path(out)}")
+    for i, kp in enumerate(ks.keypoints):
+        x, y, z = kp.xyz
+        print(f"  {i}: {kp.name:<6} [{x:9.3f} {y:9.3f} {z:9.3f}] mm")
+    if problems:
+        print("\n".join(problems), file=sys.stderr)
+        return 1
+    return 0
+
+
+def validate(
+    file: Annotated[Positional[Path], arg(metavar="FILE")],
+    /,
+    *,
+    mesh: Path | None = None,
+    tol_mm: float = 1.0,
+    units: Units = "auto",
+) -> int:
+    """Check a keypoint-set file; report every problem with its JSON path and exit non-zero on any.
+
+    Args:
+        file: Keypoint-set JSON.
+        mesh: Also check against this mesh: its SHA-256, its units, and that every keypoint lies on the surface.
+        tol_mm: Largest distance from the surface a keypoint may have, in mm.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.mesh import keypoint_problems, load_mesh
+
+    try:
+        ks = kps.load(file)
+    except kps.KeypointSetError as err:
+        print(f"{file}: INVALID, {len(err.problems)} problem(s)")
+        for p in err.problems:
+            print(f"  {p}")
+        return 1
+    problems = keypoint_problems(ks, load_mesh(mesh, units), tol_mm=tol_mm) if mesh is not None else []
+    if problems:
+        print(f"{file}: INVALID against {mesh}, {len(problems)} problem(s)")
+        for p in problems:
+            print(f"  {p}")
+        return 1
+    against = f", all within {tol_mm:g} mm of {mesh}'s surface" if mesh is not None else ""
+    print(f"{file}: OK ({ks.object.name}: {len(ks.keypoints)} keypoints, {len(ks.edges)} edges, "
+          f"{len(ks.symmetries_discrete)} discrete and {len(ks.symmetries_continuous)} continuous symmetries{against})")
+    return 0
+
+
+def export(
+    file: Annotated[Positional[Path], arg(metavar="FILE")],
+    /,
+    *,
+    format: Literal["bop", "coco", "pvnet", "json"],
+    out: Path | None = None,
+    mesh: Path | None = None,
+    obj_id: int | None = None,
+    units: Literal["mm", "m"] = "mm",
+) -> int:
+    """Export a keypoint set for training: bop (models_info.json entry), coco (keypoints category), pvnet
+    (fps.txt + center.txt) or json (the canonical file).
+
+    Args:
+        file: Keypoint-set JSON.
+        format: Output format.
+        out: Output file (bop, coco, json) or folder (pvnet); default: print to standard output.
+        mesh: Mesh for bop and pvnet (default: the mesh the set names, relative to the set's folder).
+        obj_id: Object id for bop and the category id for coco (default: the set's object.obj_id).
+        units: Units of the pvnet files (PVNet uses the model's units).
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.export import export as do_export
+    from kppaf_core.objects.export import write_export
+    from kppaf_core.objects.mesh import load_mesh
+
+    ks = kps.load(file)
+    vertices = None
+    if format in ("bop", "pvnet"):
+        mesh_path = mesh if mesh is not None else resolve_mesh(file, ks.mesh.file)
+        vertices = load_mesh(mesh_path, ks.mesh.units).vertices_mm
+    files = do_export(ks, format, vertices_mm=vertices, obj_id=obj_id, units=units)
+    if out is None:
+        for name, text in files.items():
+            if len(files) > 1:
+                print(f"# {name}")
+            sys.stdout.write(text)
+        return 0
+    for path in write_export(files, out):
+        print(f"wrote {path}")
+    return 0
+
+
+def symmetries(
+    mesh: Annotated[Positional[Path], arg(metavar="MESH")],
+    /,
+    *,
+    samples: int = 20_000,
+    seed: int = 0,
+    tol_mm: float | None = None,
+    max_n: int = 8,
+    units: Units = "auto",
+    apply: Path | None = None,
+) -> int:
+    """Suggest symmetries from the mesh's geometry: n-fold (n = 2..max-n) and continuous rotations about
+    its principal axes, scored by the mean surface distance after the rotation.
+
+    Texture is not considered: a can whose label breaks its symmetry still gets a continuous axis. Keep
+    only the symmetries the object really has, texture included.
+
+    Args:
+        mesh: Mesh file.
+        samples: Surface samples to score rotations with.
+        seed: Seed of the surface sampling.
+        tol_mm: Largest mean surface distance of a symmetry, mm (default: 1 % of the bounding-box diagonal
+            plus the sampling's own noise).
+        max_n: Largest n of the n-fold rotations tried.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+        apply: Write the suggestions into this keypoint set (its symmetries are replaced; the previous file
+            is kept as <name>.bak).
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.mesh import load_mesh, sample_surface
+    from kppaf_core.objects.symmetry import check_closure, suggest_symmetries, suggestions_to_symmetries, symmetry_transforms
+    from kppaf_core.objects.symmetry import to_bop
+
+    loaded = load_mesh(mesh, units)
+    pts, _ = sample_surface(loaded.mesh, samples, seed=seed)
+    found = suggest_symmetries(pts, tol_mm=tol_mm, max_n=max_n)
+    print(f"{mesh}: {len(found)} symmetry suggestion(s) from the geometry "
+          f"(texture is NOT considered: drop any the texture breaks)")
+    for s in found:
+        what = "continuous" if s.kind == "continuous" else f"{s.n}-fold"
+        ax = " ".join(f"{v:+.4f}" for v in s.axis)
+        off = " ".join(f"{v:.2f}" for v in s.offset)
+        print(f"  {what:<10} axis [{ax}] through [{off}] mm, mean surface distance {s.score_mm:.3f} mm")
+    discrete, continuous = suggestions_to_symmetries(found)
+    bop = to_bop(discrete, continuous)
+    print("as in BOP's models_info.json:")
+    print(json.dumps(bop))
+    if len(discrete) and not continuous:
+        problems = check_closure(symmetry_transforms(discrete, continuous))
+        if problems:
+            print("warning: the suggested set is not closed under composition:", *problems, sep="\n  ")
+    if apply is not None:
+        ks = kps.load(apply)
+        ks = ks.replace(symmetries_discrete=bop.get("symmetries_discrete", []),
+                        symmetries_continuous=bop.get("symmetries_continuous", []))
+        kps.save(ks, apply)
+        print(f"wrote the symmetries into {apply} (previous version kept as {kps.backup_path(apply)})")
+    return 0
+
+
+def dataset(
+    dir: Annotated[Positional[Path], arg(metavar="DIR")],
+    /,
+    *,
+    split: str | None = None,
+    layout: Literal["auto", "bop", "ycbv"] = "auto",
+) -> int:
+    """Summarise a dataset: splits, scenes, frames, objects and instances per object.
+
+    Reads BOP datasets (models/, split folders with scene_gt.json ...) and the original YCB-Video layout
+    (data/NNNN/NNNNNN-meta.mat ...). Only the annotation files are read, no image.
+
+    Args:
+        dir: Dataset root.
+        split: Only this split (BOP) or image set (YCB-Video, e.g. keyframe).
+        layout: Dataset layout; auto tells them apart by their files.
+    """
+    if not dir.is_dir():
+        raise FileNotFoundError(f"{dir}: not a folder")
+    if layout == "auto":
+        layout = "ycbv" if (dir / "data").is_dir() and any((dir / "data").glob("*/*-meta.mat")) else "bop"
+    if layout == "ycbv":
+        from kppaf_core.data.ycbv import MODEL_FRAME_WARNING, YcbVideoDataset
+
+        summary = YcbVideoDataset(dir).summary(split)
+        print(summary.format())
+        print(f"note: {MODEL_FRAME_WARNING}")
+        return 0
+    from kppaf_core.data.bop import BopDataset
+
+    print(BopDataset(dir).summary(split).format())
+    return 0
+
+
+def _resolved(fn, localns: dict):
+    """``fn`` with its annotations evaluated: they are strings (postponed evaluation) naming classes that
+    only the enclosing function imported, and tyro reads the annotations."""
+    import typing
+
+    fn.__annotations__ = typing.get_type_hints(fn, globalns=globals(), localns=localns, include_extras=True)
+    return fn
+
+
+def _configs():
+    from kppaf_core.learning.config import DecodeConfig, TrainConfig
+    from kppaf_core.learning.dataset import DataConfig
+    from kppaf_core.learning.labels import LabelConfig
+    from kppaf_core.learning.model import ModelConfig
+
+    return ModelConfig, DataConfig, LabelConfig, TrainConfig, DecodeConfig
+
+
+def _train_command():
+    """Built lazily so that `import kppaf_core.cli` stays light: the signature needs the config classes."""
+    ModelConfig, DataConfig, LabelConfig, TrainConfig, DecodeConfig = _configs()
+
+    def train(
+        *,
+        out: Path,
+        dataset: Path | None = None,
+        keypoints: tuple[Path, ...] = (),
+        obj_id: tuple[int, ...] = (),
+        device: str = "cpu",
+        resume: bool = False,
+        train_split: str = "train",
+        val_split: str | None = "test",
+        model: ModelConfig = ModelConfig.small(),
+        data: DataConfig = DataConfig(),
+        labels: LabelConfig = LabelConfig(),
+        optim: Annotated[TrainConfig, arg(name="train")] = TrainConfig(),
+        decode: DecodeConfig = DecodeConfig(),
+        extend_to: int | None = None,
+    ) -> int:
+        """Train a model on a BOP dataset for one or more objects (one keypoint set each).
+
+        Writes RUN_DIR/checkpoint.pt (weights, optimiser, step, config, keypoint sets), config.json and
+        log.jsonl. The default model is the small CPU preset; the paper's network is --model.backbone vgg19
+        --model.width-mult 1 --model.stages 6 --model.refine-kernel 7 --model.no-batch-norm. For several GPUs or
+        nodes, launch with torchrun (e.g. torchrun --nproc-per-node 4 -m kppaf_core.cli train ...
+        --device cuda); --train.batch-size is the effective batch over all processes.
+
+        Args:
+            out: Run folder.
+            dataset: BOP dataset root.
+            keypoints: Keypoint-set JSON per object, in the order of --obj-id.
+            obj_id: BOP object id per keypoint set.
+            device: cpu, cuda or cuda:N.
+            resume: Continue the run in --out at the step it reached (its saved config is used).
+            extend_to: With --resume: train on to this many steps in all (the schedule is stretched to it).
+            train_split: Split to train on.
+            val_split: Split scored (AuC) after each epoch; empty to skip.
+        """
+        import dataclasses
+
+        from kppaf_core.learning import checkpoint as ckpt
+        from kppaf_core.objects import keypoint_set as kps
+        from kppaf_core.learning.config import RunConfig
+        from kppaf_core.learning.train import train as run_train
+
+        if resume:
+            c = ckpt.load(out)
+            cfg, sets = c.config, list(c.keypoint_sets)
+            print(f"resuming {c.path} at step {c.step} (epoch {c.epoch}) with its saved config")
+            if extend_to is not None:
+                if extend_to <= c.step:
+                    raise ValueError(f"--extend-to {extend_to}: the run is already at step {c.step}")
+                cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=extend_to))
+                print(f"extending the run to {extend_to} steps")
+        elif extend_to is not None:
+            raise ValueError("--extend-to continues a finished run: give it with --resume")
+        else:
+            if dataset is None or not keypoints or not obj_id:
+                raise ValueError("a new run needs --dataset, --keypoints and --obj-id (or --resume to continue --out)")
+            sets = [kps.load(f) for f in keypoints]
+            if len(sets) != len(obj_id):
+                raise ValueError(f"give one --obj-id per --keypoints file: {len(sets)} files, {len(obj_id)} ids")
+            k = {len(ks.keypoints) for ks in sets}
+            e = {len(ks.edges) for ks in sets}
+            if len(k) > 1 or len(e) > 1:
+                raise ValueError("all keypoint sets of one model need the same numbers of keypoints and edges")
+            model_cfg = dataclasses.replace(model, num_keypoints=k.pop(), num_edges=e.pop(), num_classes=len(sets))
+            cfg = RunConfig(dataset=str(dataset), obj_ids=tuple(obj_id), train_split=train_split,
+                            val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
+                            decode=decode)
+        metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
+        print(f"done: {out / ckpt.CHECKPOINT_NAME}")
+        if metrics.get("val"):
+            print("validation AuC: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
+        return 0
+
+    return _resolved(train, locals())
+
+
+def _synth_command():
+    from kppaf_core.data.synth import SynthConfig
+
+    def synth(
+        *,
+        keypoints: tuple[Path, ...],
+        out: Path,
+        frames: int,
+        seed: int = 0,
+        render: SynthConfig = SynthConfig(),
+    ) -> int:
+        """Render a synthetic BOP dataset of the objects of one or more keypoint sets: RGB, depth, masks,
+        scene_gt/scene_camera/scene_gt_info, models/ with models_info.json (symmetries from the sets), train
+        and test splits, random poses, backgrounds, lighting, distractors and repeated instances.
+
+        Deterministic for a seed and resumable: frames already written are kept; a larger --frames extends
+        the dataset.
+
+        Args:
+            keypoints: Keypoint-set JSON files (each needs object.obj_id).
+            out: Dataset folder.
+            frames: Total number of frames (train + test).
+            seed: Seed; frame i depends only on (seed, i).
+        """
+        from kppaf_core.data.synth import synthesize
+
+        summary = synthesize(list(keypoints), out, frames=frames, seed=seed, cfg=render, progress=True)
+        print(f"{out}: {summary.frames_written} frames written, {summary.frames_skipped} already there; "
+              + ", ".join(f"{k} {v}" for k, v in summary.frames_per_split.items()))
+        print("instances per object: " + ", ".join(f"obj {k}: {v}" for k, v in summary.instances_per_obj.items()))
+        return 0
+
+    return _resolved(synth, locals())
+
+
+def _parse_K(values: tuple[float, ...]):
+    import numpy as np
+
+    if len(values) == 4:
+        fx, fy, cx, cy = values
+        return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
+    if len(values) == 9:
+        return np.array(values, dtype=np.float64).reshape(3, 3)
+    raise ValueError(f"--K takes 4 numbers (fx fy cx cy) or 9 (row-major 3x3), got {len(values)}")
+
+
+@dataclass(frozen=True)
+class DecodeOptions:
+    """Decoder options given on the command line (``kppaf predict``, ``eval``, ``slim``); ``None`` keeps
+    the model's own setting."""
+
+    mode: Literal["paf", "heatmaps"] | None = None
+    """paf (peaks grouped with the PAFs) or heatmaps (global maxima, the paper's ablation)."""
+    keep: Literal["best", "all"] | None = None
+    """best (one instance per object) or all (several instances of an object per image)."""
+    scales: tuple[float, ...] | None = None
+    """Input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5."""
+    peak_threshold: float | None = None
+    """The heatmap value a keypoint peak must exceed (decode.peaks.threshold)."""
+    min_fraction: float | None = None
+    """The fraction of PAF samples that must support an edge (decode.group.min_fraction)."""
+    reproj_threshold: float | None = None
+    """The PnP-RANSAC inlier threshold in pixels (decode.pnp.reproj_threshold_px)."""
+
+    def apply(self, cfg: "DecodeConfig") -> "DecodeConfig":  # noqa: F821 (kppaf_core.learning.config imports torch)
+        """``cfg`` with the options given replaced.
+
+        Raises:
+            ValueError: an option out of its range, named as on the command line.
+        """
+        if self.peak_threshold is not None and not 0.0 <= self.peak_threshold < 1.0:
+            raise ValueError(f"--peak-threshold {self.peak_threshold}: expected a heatmap value in [0, 1)")
+        if self.min_fraction is not None and not 0.0 <= self.min_fraction < 1.0:
+            raise ValueError(f"--min-fraction {self.min_fraction}: expected a fraction of the PAF samples in [0, 1)")
+        if self.reproj_threshold is not None and not self.reproj_threshold > 0.0:
+            raise ValueError(f"--reproj-threshold {self.reproj_threshold}: expected a positive number of pixels")
+        import dataclasses
+
+        rep = dataclasses.replace
+        changes = {k: v for k, v in (("mode", self.mode), ("keep", self.keep)) if v is not None}
+        if self.scales is not None:
+            changes["scales"] = tuple(float(v) for v in self.scales)
+        if self.peak_threshold is not None:
+            changes["peaks"] = rep(cfg.peaks, threshold=float(self.peak_threshold))
+        if self.min_fraction is not None:
+            changes["group"] = rep(cfg.group, min_fraction=float(self.min_fraction))
+        if self.reproj_threshold is not None:
+            changes["pnp"] = rep(cfg.pnp, reproj_threshold_px=float(self.reproj_threshold))
+        return rep(cfg, **changes) if changes else cfg
+
+
+def _check_min_visib(value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"--min-visib {value}: expected a visible fraction in [0, 1]")
+
+
+def predict(
+    image: Annotated[Positional[Path], arg(metavar="IMAGE")],
+    /,
+    *,
+    checkpoint: Path,
+    K: tuple[float, ...],
+    out: Path | None = None,
+    device: str = "cpu",
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
+) -> int:
+    """Estimate the 6D poses of the trained objects in one RGB image.
+
+    Prints each instance (keypoints, score, T_cam_obj with t in mm) and the per-stage timings, and writes
+    them as JSON (default: IMAGE with the suffix .kppaf.json).
+
+    Args:
+        image: RGB image (PNG, JPEG...).
+        checkpoint: Run folder or checkpoint file.
+        K: Intrinsics of the image: fx fy cx cy, or the 9 numbers of the 3x3 matrix row-major.
+        out: JSON file to write.
+        device: cpu, cuda or cuda:N.
+        decode: Decoder options in place of the model's own.
+    """
+    import cv2
+    import numpy as np
+
+    from kppaf_core.atomic import atomic_write_text
+    from kppaf_core.inference.predict import Predictor
+
+    Km = _parse_K(K)
+    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{image}: cannot be read as an image")
+    predictor = Predictor.from_checkpoint(checkpoint, device=device)
+    predictor.decode_cfg = decode.apply(predictor.decode_cfg)
+    pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
+    print(f"{image}: {len(pred.instances)} instance(s)")
+    for n, inst in enumerate(pred.instances):
+        found = int(np.isfinite(inst.uv_px).all(axis=1).sum())
+        if inst.has_pose:
+            t = " ".join(f"{v:.1f}" for v in inst.t_cam_obj_mm)
+            print(f"  [{n}] obj {inst.obj_id}: {found} keypoints, score {inst.score:.2f}, t_cam_obj [{t}] mm, "
+                  f"{int(inst.inliers.sum())} inliers, reprojection {inst.reproj_error_px:.2f} px")
+        else:
+            print(f"  [{n}] obj {inst.obj_id}: {found} keypoints, no pose")
+    print("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in pred.timings_ms.items()))
+    out = out or image.with_name(image.name + ".kppaf.json")
+    doc = {"image": str(image), "K": Km.tolist(), **pred.to_dict()}
+    atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+def eval_(
+    *,
+    dataset: Path,
+    checkpoint: Path,
+    split: str = "test",
+    out: Path | None = None,
+    device: str = "cpu",
+    heatmaps_only: bool = False,
+    max_frames: int | None = None,
+    convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
+    vsd: bool = True,
+    min_visib: float = 0.0,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
+) -> int:
+    """Evaluate a trained model on a BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D
+    projection), MSSD/MSPD recalls, the BOP results CSV and accuracy-threshold curves.
+
+    Writes results.md, results.json, kppaf_DATASET-SPLIT.csv and curves.png into --out (default:
+    RUN_DIR/eval-SPLIT).
+
+    Args:
+        dataset: BOP dataset root.
+        checkpoint: Run folder or checkpoint file.
+        split: Split to evaluate.
+        out: Output folder.
+        device: cpu, cuda or cuda:N.
+        heatmaps_only: Also evaluate the heatmaps-only decoder (global maxima, no PAFs: the paper's ablation).
+        max_frames: Evaluate at most this many frames.
+        convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
+            set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
+        vsd: Also score VSD and BOP AR (renders each estimate; needs the frames' depth images).
+        min_visib: Score only the ground truths at least this visible (visib_fract in scene_gt_info.json):
+            0.1 is BOP 2019's rule for test targets, 0 scores every annotated instance.
+        decode: Decoder options in place of the model's own.
+    """
+    import dataclasses
+
+    from kppaf_core.learning import checkpoint as ckpt
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.evaluation.evaluate import evaluate_frames, format_table, write_report
+    from kppaf_core.inference.predict import Predictor
+
+    _check_min_visib(min_visib)
+    ds = BopDataset(dataset)
+    predictor = Predictor.from_checkpoint(checkpoint, device=device)
+    predictor.decode_cfg = decode.apply(predictor.decode_cfg)
+    obj_ids = {o.obj_id for o in predictor.objects}
+    frames = [f for f in ds.frames(split) if any(i.obj_id in obj_ids for i in f.instances)]
+    if max_frames is not None:
+        frames = frames[:max_frames]
+    if not frames:
+        raise ValueError(f"{dataset} split {split!r}: no frame shows obj_ids {sorted(obj_ids)}")
+    names = {ks_oid: ks.object.name for ks, ks_oid in
+             zip(ckpt.load(checkpoint).keypoint_sets, [o.obj_id for o in predictor.objects])}
+    result = evaluate_frames(predictor, frames, ds, convention=convention, progress=True, vsd=vsd,
+                             min_visib=min_visib)
+    tables = {"paf": result.table()}
+    if heatmaps_only:
+        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, mode="heatmaps")
+        tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention, progress=True,
+                                             min_visib=min_visib).table()
+    out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
+    paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
+    print(format_table(tables, names))
+    ms = [t["total"] for t in result.timings_ms]
+    print(f"{len(frames)} frames, median {sorted(ms)[len(ms) // 2]:.1f} ms per image")
+    for kind, path in paths.items():
+        print(f"wrote {kind}: {path}")
+    return 0
+
+
+def demo(
+    *,
+    out: Path = Path("kppaf-demo"),
+    no_serve: bool = False,
+    port: int = 8000,
+    host: str = "127.0.0.1",
+    frames: int = 36,
+    device: str = "cpu",
+) -> int:
+    """The demo: render a held-out synthetic test set of the three demo objects (if absent), run the shipped
+    demo models on it, print the per-object AuC table and write overlay images (heatmaps, skeleton, pose,
+    ground truth dashed); then serve the inspection page (as kppaf inspect) of the test set with the three
+    demo models on http://HOST:PORT until Ctrl-C.
+
+    Args:
+        out: Folder for the test set, the overlays and the report.
+        no_serve: Stop after writing the results (no server).
+        port: Port of the inspection page (0: any free port).
+        host: Address to bind; 127.0.0.1 keeps it on this machine.
+        frames: Test frames to render and evaluate.
+        device: cpu, cuda or cuda:N.
+    """
+    import html
+
+    from kppaf_core.cli.demo import run_demo
+    from kppaf_core.evaluation.evaluate import format_table
+    from kppaf_core.atomic import atomic_write_text
+
+    res = run_demo(out, frames=frames, device=device, progress=True)
+    tables = {"paf": {str(k): v for k, v in res["table"].items()}}
+    text = format_table(tables, res["names"]).split("\n\nBOP")[0].rstrip() + "\n"
+    from kppaf_core.cli.demo import DEMO_MIN_VISIB
+
+    left = ", ".join(f"{res['names'][k]} {v}" for k, v in res["left_out"].items())
+    text += (f"\nScored: the instances at least {DEMO_MIN_VISIB:.0%} visible (BOP 2019's test targets); "
+             f"annotated instances less visible, left out: {left}.\n")
+    print(f"demo test set: {res['dataset']} ({frames} frames, seed 1000, never seen in training)")
+    print(text)
+    atomic_write_text(out / "results.md", text)
+    rows = "".join(f'<figure><img src="overlays/{p.name}" width="480"><figcaption>{html.escape(p.stem)}'
+                   f"</figcaption></figure>" for p in res["overlays"])
+    page = (f"<!doctype html><meta charset=utf-8><title>kppaf demo</title><h1>kppaf demo</h1>"
+            f"<pre>{html.escape(text)}</pre><p>Coloured: prediction (keypoints, edges, 3D box, axes). "
+            f"Dashed white: ground truth. Beneath: the maximum over the predicted heatmaps.</p>{rows}")
+    atomic_write_text(out / "index.html", page)
+    print(f"wrote {len(res['overlays'])} overlay images to {out / 'overlays'} and {out / 'index.html'}")
+    if no_serve:
+        return 0
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.cli.demo import demo_model_path, demo_names
+    from kppaf_web.api import create_app
+    from kppaf_web.server import allowed_hosts_for
+
+    # Both splits of the demo's test set are held out (its seed), so the page browses them all.
+    app = create_app(res["dataset"], checkpoints=[demo_model_path(n) for n in demo_names()],
+                     splits=BopDataset(res["dataset"]).splits(), device=device, title="kppaf demo",
+                     min_visib=DEMO_MIN_VISIB,
+                     allowed_hosts=allowed_hosts_for(host))
+    return _serve_page(app, host, port, f"the demo's inspection page ({res['dataset']})")
+
+
+def _serve_page(app, host: str, port: int, what: str) -> int:
+    """Serve an inspection app until Ctrl-C, printing its URL once it listens."""
+    from kppaf_web.server import is_loopback, serve
+
+    if not is_loopback(host):
+        print(f"warning: listening on {host}: anyone who can reach this machine can browse the dataset",
+              file=sys.stderr)
+    serve(app, host, port, on_ready=lambda url: print(f"serving {what} on {url} (Ctrl-C to stop)", flush=True))
+    return 0
+
+
+def inspect_(
+    *,
+    dataset: Path,
+    checkpoint: tuple[Path, ...] = (),
+    results: Path | None = None,
+    split: tuple[str, ...] = (),
+    port: int = 8000,
+    host: str = "127.0.0.1",
+    device: str = "cpu",
+    max_frames: int | None = None,
+    convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
+    min_visib: float = 0.0,
+) -> int:
+    """Inspect predictions in the browser: a frame browser (thumbnails, filter by object, failures first,
+    keyboard navigation), overlays drawn with each frame's K (heatmaps, PAFs, peaks, skeletons, PnP poses,
+    ground truth, per-instance ADD / ADD-S / 2D / MSSD / MSPD, per-stage timings), a decode debugger that
+    re-runs grouping and PnP on the cached network output, and the per-object AuC table with
+    accuracy-threshold curves. Serves http://HOST:PORT until Ctrl-C.
+
+    Args:
+        dataset: BOP dataset root.
+        checkpoint: Run folder or checkpoint file; give several (one per object) to combine models.
+        results: A BOP results CSV to inspect instead of running a network (poses only: no maps).
+        split: Splits to browse (default: test if the dataset has it, else all). Split test is limited to
+            the frames of test_targets_bop19.json when the dataset has that file.
+        port: Port of the page (0: any free port).
+        host: Address to bind; 127.0.0.1 keeps it on this machine.
+        device: cpu, cuda or cuda:N.
+        max_frames: Browse at most this many frames.
+        convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
+            set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
+        min_visib: Score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
+    """
+    if checkpoint and results is not None:
+        raise ValueError("give --checkpoint or --results, not both")
+    _check_min_visib(min_visib)
+    from kppaf_web.api import create_app
+    from kppaf_web.server import allowed_hosts_for
+
+    app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
+                     max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
+                     allowed_hosts=allowed_hosts_for(host))
+    insp = app.state.inspector
+    shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",
+             "ground_truth": "ground truth only"}[insp.source]
+    objects = ", ".join(f"{insp.names[o]} ({o})" for o in insp.obj_ids) or "none"
+    print(f"{dataset}: {insp.num_frames} frames of split(s) {', '.join(insp.splits)}; objects {objects}; {shown}")
+    return _serve_page(app, host, port, "the inspection page")
+
+
+def author(
+    mesh: Annotated[Positional[Path], arg(metavar="MESH")],
+    /,
+    *,
+    keypoints: Path | None = None,
+    port: int = 8080,
+    host: str = "127.0.0.1",
+    units: Units = "auto",
+) -> int:
+    """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
+    against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
+    symmetries, preview the training labels with an exact K, check a quality report, save, load and export
+    (BOP models_info.json, COCO keypoints). Serves http://HOST:PORT until Ctrl-C; every tab shows the same set.
+
+    Args:
+        mesh: Mesh file (PLY, OBJ + MTL + texture, STL, GLB).
+        keypoints: Keypoint-set JSON to edit: loaded if it exists, created if not; every edit is saved to it
+            within a second (the previous version kept as <name>.bak).
+        port: Port of the app (0: any free port).
+        host: Address to bind; 127.0.0.1 keeps it on this machine.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+    """
+    import signal
+    import time
+
+    from kppaf_app.server import start
+
+    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
+              file=sys.stderr)
+
+    def _stop(_signum, _frame):
+        raise KeyboardInterrupt
+
+    # A terminated server still writes its pending autosave. The address is printed inside the try: a
+    # signal may arrive as soon as it is out.
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        print(f"kppaf author: {mesh} on {app.url} (Ctrl-C to stop)", flush=True)
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    if keypoints is not None:
+        print(f"keypoints saved in {keypoints}")
+    return 0
+
+
+def slim(
+    checkpoint: Annotated[Positional[tuple[Path, ...]], arg(metavar="RUN")],
+    /,
+    *,
+    out: Path,
+    dataset: Path | None = None,
+    bn_frames: int = 256,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
+) -> int:
+    """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
+
+    The decoder options given are stored with the model (its ``decode`` config): predict, eval, demo and
+    inspect then use them. With several RUNs of one network, their weights are averaged (a model soup) and
+    the batch-norm statistics computed again on training frames; config, objects and step are the last RUN's.
+
+    Args:
+        checkpoint: Run folder or checkpoint file; several to average them.
+        out: The slim checkpoint to write.
+        dataset: With several RUNs: the training set for the batch-norm statistics (default: the last RUN's).
+        bn_frames: With several RUNs: training frames for the batch-norm statistics.
+        decode: Decoder options to store in place of the run's own.
+    """
+    from kppaf_core.learning import checkpoint as ckpt
+
+    if not checkpoint:
+        raise ValueError("give a RUN (run folder or checkpoint file)")
+    if bn_frames < 1:
+        raise ValueError(f"--bn-frames {bn_frames}: expected at least 1")
+    stored = decode.apply(ckpt.load(checkpoint[-1]).config.decode)
+    weights = None
+    if len(checkpoint) > 1:
+        from kppaf_core.learning.train import average_checkpoints
+
+        weights = average_checkpoints(checkpoint, dataset=dataset, bn_frames=bn_frames)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    path = ckpt.slim(checkpoint[-1], out, decode=stored, weights=weights)
+    print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
+    return 0
+
+
+def schema(*, out: Path = REPO_KEYPOINT_SETS / "schema.json", check: bool = False) -> int:
+    """Write the keypoint-set JSON Schema (or, with --check, fail if the file is out of date).
+
+    Args:
+        out: Where to write it.
+        check: Only compare; exit 1 when the file differs from the models.
+    """
+    from kppaf_core.objects import keypoint_set as kps
+
+    text = kps.schema_text()
+    if check:
+        same = out.is_file() and out.read_text() == text
+        print(f"{out}: {'up to date' if same else 'OUT OF DATE: run kppaf schema'}")
+        return 0 if same else 1
+    from kppaf_core.atomic import atomic_write_text
+
+    atomic_write_text(out, text)
+    print(f"wrote {out}")
+    return 0
+
+
+def bench(*, quick: bool = False, json_out: Annotated[Path | None, arg(name="json")] = None,
+          only: tuple[str, ...] = ()) -> int:
+    """Run the benchmarks: each figure with a baseline measured in the same run, and their ratio.
+
+    Args:
+        quick: Fewer repeats.
+        json_out: Also write the entries to this JSON file.
+        only: Run only these benchmarks.
+    """
+    from kppaf_core.cli import bench as b
+    from kppaf_core.atomic import atomic_write_text
+
+    entries = b.run(list(only) or None, quick=quick)
+    print(f"{'benchmark':<28} {'value':>10} {'unit':<5} {'target':>8} {'baseline':>10}  ratio  baseline name")
+    for e in entries:
+        target = "-" if e.target is None else f"{e.target:g}"
+        mark = {True: " ok", False: " MISSED", None: ""}[e.meets_target()]
+        print(f"{e.name:<28} {e.value:>10.3f} {e.unit:<5} {target:>8} {e.baseline_value:>10.3f} "
+              f"{e.ratio:>6.1f}x {e.baseline_name}{mark}")
+    if json_out is not None:
+        atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2) + "\n")
+        print(f"wrote {json_out}")
+    return 0
+
+
+COMMANDS = {
+    "fps": fps,
+    "validate": validate,
+    "export": export,
+    "symmetries": symmetries,
+    "author": author,
+    "predict": predict,
+    "eval": eval_,
+    "demo": demo,
+    "inspect": inspect_,
+    "slim": slim,
+    "dataset": dataset,
+    "schema": schema,
+    "bench": bench,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    from kppaf_core.objects.keypoint_set import KeypointSetError
+
+    try:
+        commands = dict(COMMANDS)
+        args = sys.argv[1:] if argv is None else list(argv)
+        # The train command's signature needs torch (the model config): build it only when it can be used.
+        if not args or args[0] in ("train", "-h", "--help"):
+            commands["train"] = _train_command()
+        if not args or args[0] in ("synth", "-h", "--help"):
+            commands["synth"] = _synth_command()
+        code = tyro.extras.subcommand_cli_from_dict(
+            commands, prog="kppaf", description=f"kppaf {__version__}: 6D object pose estimation with keypoints "
+            "and Part Affinity Fields.", args=argv)
+    except KeypointSetError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return int(code or 0)
+
+

@@ -1,0 +1,1 @@
+"""Data: BOP and YCB-Video datasets, the CPU renderer, synthetic datasets and the procedural demo objects."""

@@ -1,0 +1,951 @@
+"""Readers for datasets in the BOP format, and the BOP results CSV.
+
+Layout (thodan/bop_toolkit ``docs/bop_datasets_format.md``)::
+
+    <root>/camera.json                      optional: width, height, fx, fy, cx, cy, depth_scale
+    <root>/models/models_info.json          per obj_id: diameter, min_x/y/z, size_x/y/z, symmetries
+    <root>/models/obj_000001.ply            meshes in mm, centred on their bounding box
+    <root>/test_targets_bop19.json          optional: [{scene_id, im_id, obj_id, inst_count}, ...]
+    <root>/<split>/<scene_id:06d>/scene_camera.json   {im_id: {cam_K, depth_scale, [cam_R_w2c, cam_t_w2c]}}
+    <root>/<split>/<scene_id:06d>/scene_gt.json       {im_id: [{obj_id, cam_R_m2c, cam_t_m2c}, ...]}
+    <root>/<split>/<scene_id:06d>/scene_gt_info.json  optional: {im_id: [{bbox_obj, visib_fract, ...}, ...]}
+    <root>/<split>/<scene_id:06d>/rgb|gray/<im_id:06d>.png|.jpg|.tif
+    <root>/<split>/<scene_id:06d>/depth/<im_id:06d>.png
+    <root>/<split>/<scene_id:06d>/mask[_visib]/<im_id:06d>_<gt_id:06d>.png
+
+Everything is in millimetres, as BOP: ``T_cam_obj`` is BOP's ``cam_R_m2c`` / ``cam_t_m2c``,
+``p_cam = R_cam_obj @ p_obj + t_cam_obj_mm``. Listing frames reads the scene JSON files only (each once per
+iteration); images are read when a ``Frame.load_*`` method is called. Nothing is cached between calls except a
+dataset's own ``models_info`` / ``camera``. Every missing or malformed file raises ``DatasetError`` naming the
+file and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import types
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from kppaf_core.atomic import atomic_write_text, rigid
+
+if TYPE_CHECKING:
+    from kppaf_core.objects.symmetry import ContinuousSymmetry
+
+__all__ = [
+    "RESULTS_CSV_HEADER",
+    "BopDataset",
+    "Camera",
+    "DatasetError",
+    "DatasetSummary",
+    "Frame",
+    "Instance",
+    "ModelInfo",
+    "PoseResult",
+    "SplitSummary",
+    "Target",
+    "read_results_csv",
+    "results_csv_name",
+    "write_results_csv",
+]
+
+_LOG = logging.getLogger(__name__)
+
+RESULTS_CSV_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
+_CSV_COLUMNS = tuple(RESULTS_CSV_HEADER.split(","))
+
+# Image extensions in the order we prefer them when several files share a stem.
+_IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+_SCENE_DIR_RE = re.compile(r"^\d+$")
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing or malformed. The message names the file and the field."""
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Validation helpers. `where` is a file path, `field` a JSON path such as "'3'[0].cam_R_m2c".
+
+
+def _fail(where: Path | str, field_: str | None, msg: str) -> DatasetError:
+    return DatasetError(f"{where}: {field_}: {msg}" if field_ else f"{where}: {msg}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _type_name(v: Any) -> str:
+    return "null" if v is None else type(v).__name__
+
+
+def _numbers(value: Any, n: int, where: Path | str, field_: str) -> np.ndarray:
+    """A JSON list of `n` finite numbers -> (n,) float64."""
+    if not isinstance(value, list):
+        raise _fail(where, field_, f"expected a list of {n} numbers, got {_type_name(value)}")
+    if len(value) != n:
+        raise _fail(where, field_, f"expected {n} numbers, got {len(value)}")
+    for i, v in enumerate(value):
+        if not _is_number(v):
+            raise _fail(where, field_, f"expected {n} numbers, got {v!r} at index {i}")
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise _fail(where, field_, f"expected {n} finite numbers, got {value!r}")
+    return arr
+
+
+def _number(value: Any, where: Path | str, field_: str) -> float:
+    if not _is_number(value) or not math.isfinite(value):
+        raise _fail(where, field_, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, where: Path | str, field_: str) -> int:
+    # Integral floats (1.0) are accepted: some tools write every number as a float.
+    if isinstance(value, bool) or not (
+        isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+    ):
+        raise _fail(where, field_, f"expected an integer, got {value!r}")
+    return int(value)
+
+
+def _bbox(value: Any, where: Path | str, field_: str) -> tuple[int, int, int, int]:
+    arr = _numbers(value, 4, where, field_)
+    if not np.all(arr == np.round(arr)):
+        raise _fail(where, field_, f"expected 4 integers [x, y, w, h], got {value!r}")
+    x, y, w, h = (int(v) for v in arr)
+    return (x, y, w, h)
+
+
+def _require(entry: Mapping[str, Any], key: str, where: Path | str, prefix: str) -> Any:
+    if key not in entry:
+        raise _fail(where, f"{prefix}.{key}" if prefix else key, "missing")
+    return entry[key]
+
+
+def _mapping(value: Any, where: Path | str, field_: str | None) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise _fail(where, field_ or "top level", f"expected a JSON object, got {_type_name(value)}")
+    return value
+
+
+def _id_key(key: str, where: Path | str, what: str = "an image id") -> int:
+    if not isinstance(key, str) or not key.strip().isdigit():
+        raise _fail(where, repr(key), f"expected {what} (a non-negative integer) as key")
+    return int(key)
+
+
+def _read_text(path: Path, encoding: str = "utf-8") -> str:
+    try:
+        return path.read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: cannot read: {e}") from e
+
+
+def _load_json(path: Path) -> Any:
+    text = _read_text(path)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise DatasetError(
+            f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})"
+        ) from None
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+def _as_array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    arr = np.array(value, dtype=np.float64)  # copy: the frozen object owns its arrays
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite numbers")
+    return _readonly(arr)
+
+
+def _set(obj: object, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)  # frozen dataclasses normalise their fields in __post_init__
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Frames and instances
+
+
+@dataclass(frozen=True, eq=False)
+class Instance:
+    """One annotated object instance in one frame.
+
+    ``R_cam_obj``: (3, 3) float64 and ``t_cam_obj_mm``: (3,) float64, model to camera (BOP's ``cam_R_m2c``,
+    ``cam_t_m2c``). ``gt_id`` is the index in the frame's ``scene_gt.json`` list (mask file names use it).
+    The ``scene_gt_info.json`` fields are None when that file is absent; BOP writes
+    ``bbox_visib = (-1, -1, -1, -1)`` for an instance with no visible pixel.
+    ``mask_label``: None for BOP's binary masks (pixel > 0); for a label image (YCB-Video's ``-label.png``)
+    the value whose pixels form the mask.
+    """
+
+    obj_id: int
+    gt_id: int
+    R_cam_obj: np.ndarray
+    t_cam_obj_mm: np.ndarray
+    visib_fract: float | None = None
+    bbox_obj: tuple[int, int, int, int] | None = None
+    bbox_visib: tuple[int, int, int, int] | None = None
+    px_count_all: int | None = None
+    px_count_visib: int | None = None
+    mask_path: Path | None = None
+    mask_visib_path: Path | None = None
+    mask_label: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("obj_id", "gt_id", "mask_label", "px_count_all", "px_count_visib"):
+            value = getattr(self, name)
+            if value is None and name not in ("obj_id", "gt_id"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
+            _set(self, name, int(value))
+        if self.visib_fract is not None:
+            _set(self, "visib_fract", float(self.visib_fract))
+        _set(self, "R_cam_obj", _as_array(self.R_cam_obj, (3, 3), "R_cam_obj"))
+        _set(self, "t_cam_obj_mm", _as_array(self.t_cam_obj_mm, (3,), "t_cam_obj_mm"))
+        for name in ("bbox_obj", "bbox_visib"):
+            value = getattr(self, name)
+            if value is not None:
+                box = tuple(int(v) for v in value)
+                if len(box) != 4:
+                    raise ValueError(f"{name}: expected (x, y, w, h), got {value!r}")
+                _set(self, name, box)
+
+    @property
+    def T_cam_obj(self) -> np.ndarray:
+        """(4, 4) float64 homogeneous model-to-camera transform, translation in mm."""
+        return rigid(self.R_cam_obj, self.t_cam_obj_mm)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One image with its camera and annotations. Images are read only by the ``load_*`` methods.
+
+    ``K``: (3, 3) float64 intrinsics in pixels. ``depth_scale``: mm per depth-png unit (None if unknown).
+    ``split``: the BOP split (or the YCB-Video image set). ``T_cam_world``: (4, 4) mm, from BOP's optional
+    ``cam_R_w2c`` / ``cam_t_w2c``, else None. ``instances`` may be filtered (e.g. by object): each keeps its
+    ``gt_id``.
+    """
+
+    split: str
+    scene_id: int
+    im_id: int
+    K: np.ndarray
+    depth_scale: float | None
+    rgb_path: Path | None
+    depth_path: Path | None
+    instances: tuple[Instance, ...] = ()
+    T_cam_world: np.ndarray | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        _set(self, "K", _as_array(self.K, (3, 3), "K"))
+        if self.T_cam_world is not None:
+            _set(self, "T_cam_world", _as_array(self.T_cam_world, (4, 4), "T_cam_world"))
+        if self.depth_scale is not None:
+            scale = float(self.depth_scale)
+            if not (math.isfinite(scale) and scale > 0):
+                raise ValueError(f"depth_scale: expected a positive number, got {self.depth_scale!r}")
+            _set(self, "depth_scale", scale)
+        instances = tuple(self.instances)
+        for i, inst in enumerate(instances):
+            if not isinstance(inst, Instance):
+                raise ValueError(f"instances[{i}]: expected an Instance, got {type(inst).__name__}")
+        _set(self, "instances", instances)
+
+    def _where(self) -> str:
+        return f"split {self.split!r} scene {self.scene_id} image {self.im_id}"
+
+    def instance(self, gt_id: int) -> Instance:
+        """The instance with this ``gt_id``; ValueError if the frame has none."""
+        for inst in self.instances:
+            if inst.gt_id == gt_id:
+                return inst
+        raise ValueError(
+            f"{self._where()}: no instance with gt_id {gt_id}; gt_ids: {[i.gt_id for i in self.instances]}"
+        )
+
+    def load_rgb(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB. Gray images are repeated into 3 channels; 16-bit images scaled to 8 bit."""
+        if self.rgb_path is None:
+            raise DatasetError(f"{self._where()}: no rgb/ or gray/ image in the dataset")
+        img = _imread(self.rgb_path)
+        if img.dtype == np.uint16:
+            img = (img.astype(np.uint32) * 255 // 65535).astype(np.uint8)
+        elif img.dtype != np.uint8:
+            raise DatasetError(f"{self.rgb_path}: expected an 8- or 16-bit image, got {img.dtype}")
+        if img.ndim == 2:
+            return np.repeat(img[:, :, None], 3, axis=2)
+        if img.ndim == 3 and img.shape[2] == 1:
+            return np.repeat(img, 3, axis=2)
+        if img.ndim == 3 and img.shape[2] in (3, 4):
+            return np.ascontiguousarray(img[:, :, 2::-1])  # OpenCV's BGR(A) -> RGB, alpha dropped
+        raise DatasetError(f"{self.rgb_path}: expected a gray or colour image, got shape {img.shape}")
+
+    def load_depth_mm(self) -> np.ndarray:
+        """(H, W) float32 depth in mm: depth png x ``depth_scale``; 0 where the sensor had no reading."""
+        if self.depth_path is None:
+            raise DatasetError(f"{self._where()}: no depth/ image in the dataset")
+        if self.depth_scale is None:
+            raise DatasetError(
+                f"{self._where()}: depth_scale unknown (neither scene_camera.json nor camera.json gives it)"
+            )
+        depth = _imread(self.depth_path)
+        if depth.ndim != 2:
+            raise DatasetError(f"{self.depth_path}: expected a single-channel depth image, got {depth.shape}")
+        return depth.astype(np.float32) * np.float32(self.depth_scale)
+
+    def load_mask_visib(self, gt_id: int) -> np.ndarray:
+        """(H, W) bool: the visible pixels of instance ``gt_id``."""
+        inst = self.instance(gt_id)
+        if inst.mask_visib_path is None:
+            raise DatasetError(f"{self._where()} gt_id {gt_id}: no mask_visib file in the dataset")
+        return _load_mask(inst.mask_visib_path, inst.mask_label)
+
+    def load_mask(self, gt_id: int) -> np.ndarray:
+        """(H, W) bool: all pixels of instance ``gt_id``, occluded ones included (BOP's ``mask/``)."""
+        inst = self.instance(gt_id)
+        if inst.mask_path is None:
+            raise DatasetError(
+                f"{self._where()} gt_id {gt_id}: no full (amodal) mask file in the dataset"
+                " (use load_mask_visib for the visible part)"
+            )
+        return _load_mask(inst.mask_path, inst.mask_label)
+
+
+def _imread(path: Path) -> np.ndarray:
+    import cv2  # imported where used: listing a dataset needs no OpenCV
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        if not path.exists():
+            raise DatasetError(f"{path}: file not found")
+        raise DatasetError(f"{path}: cannot decode image")
+    return img
+
+
+def _load_mask(path: Path, label: int | None) -> np.ndarray:
+    img = _imread(path)
+    if img.ndim == 3:
+        img = img[:, :, 0]
+    return img == label if label is not None else img > 0
+
+
+class _SceneFiles:
+    """File names of one scene folder, listed once, so that finding a frame's images costs no file reads."""
+
+    def __init__(self, scene_dir: Path) -> None:
+        self.rgb = self._stems(scene_dir / "rgb") or self._stems(scene_dir / "gray")
+        self.depth = self._stems(scene_dir / "depth")
+        self.mask = self._stems(scene_dir / "mask")
+        self.mask_visib = self._stems(scene_dir / "mask_visib")
+
+    @staticmethod
+    def _stems(folder: Path) -> dict[str, Path]:
+        try:
+            entries = sorted(os.scandir(folder), key=lambda e: e.name)
+        except (FileNotFoundError, NotADirectoryError):
+            return {}
+        stems: dict[str, Path] = {}
+        rank: dict[str, int] = {}
+        for e in entries:
+            stem, ext = os.path.splitext(e.name)
+            ext = ext.lower()
+            if ext in _IMAGE_EXTS and (stem not in rank or _IMAGE_EXTS.index(ext) < rank[stem]):
+                stems[stem] = folder / e.name
+                rank[stem] = _IMAGE_EXTS.index(ext)
+        return stems
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Dataset-level records
+
+
+@dataclass(frozen=True, eq=False)
+class ModelInfo:
+    """One entry of ``models_info.json``, in mm.
+
+    ``min_mm``, ``size_mm``: (3,) bounding box corner and extent. ``symmetries_discrete``: (S, 4, 4) float64
+    model-frame transforms (translation in mm, identity not listed; S may be 0), rotations projected onto
+    exact rotations. ``symmetries_continuous``: ``kppaf_core.objects.symmetry.ContinuousSymmetry`` (unit axis,
+    offset in mm). Both parsed by ``kppaf_core.objects.symmetry``'s ``discrete_from_bop`` / ``continuous_from_bop``.
+    """
+
+    obj_id: int
+    diameter_mm: float
+    min_mm: np.ndarray
+    size_mm: np.ndarray
+    symmetries_discrete: np.ndarray
+    symmetries_continuous: tuple[ContinuousSymmetry, ...] = ()
+
+    def __post_init__(self) -> None:
+        _set(self, "min_mm", _as_array(self.min_mm, (3,), "min_mm"))
+        _set(self, "size_mm", _as_array(self.size_mm, (3,), "size_mm"))
+        sym = np.array(self.symmetries_discrete, dtype=np.float64).reshape(-1, 4, 4)  # (S, 4, 4)
+        _set(self, "symmetries_discrete", _readonly(sym))
+        _set(self, "symmetries_continuous", tuple(self.symmetries_continuous))
+
+    @property
+    def is_symmetric(self) -> bool:
+        return len(self.symmetries_discrete) > 0 or len(self.symmetries_continuous) > 0
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """The dataset-wide ``camera.json``: image size in pixels, ``K`` (3, 3), ``depth_scale`` in mm per unit."""
+
+    width: int
+    height: int
+    K: np.ndarray
+    depth_scale: float | None
+
+    def __post_init__(self) -> None:
+        _set(self, "K", _as_array(self.K, (3, 3), "K"))
+
+
+class Target(NamedTuple):
+    """One line of ``test_targets_bop19.json``: estimate ``inst_count`` instances of ``obj_id`` here."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    inst_count: int
+
+
+@dataclass(frozen=True)
+class SplitSummary:
+    """Counts of one split (or YCB-Video image set)."""
+
+    name: str
+    num_scenes: int
+    num_frames: int
+    instances_per_obj: Mapping[int, int]
+
+    def __post_init__(self) -> None:
+        _set(self, "instances_per_obj", types.MappingProxyType(dict(sorted(self.instances_per_obj.items()))))
+
+    @property
+    def num_instances(self) -> int:
+        return sum(self.instances_per_obj.values())
+
+
+@dataclass(frozen=True)
+class DatasetSummary:
+    """Counts per split, with ``format()`` for a readable table."""
+
+    root: Path
+    splits: tuple[SplitSummary, ...]
+
+    def split(self, name: str) -> SplitSummary:
+        for s in self.splits:
+            if s.name == name:
+                return s
+        raise ValueError(f"no split {name!r} in the summary; splits: {[s.name for s in self.splits]}")
+
+    def format(self) -> str:
+        """A multi-line table: one column per split, one row per count and per object."""
+        obj_ids = sorted({o for s in self.splits for o in s.instances_per_obj})
+        rows: list[tuple[str, list[str]]] = [
+            ("scenes", [str(s.num_scenes) for s in self.splits]),
+            ("frames", [str(s.num_frames) for s in self.splits]),
+            ("instances", [str(s.num_instances) for s in self.splits]),
+        ]
+        rows += [(f"  obj {o}", [str(s.instances_per_obj.get(o, 0)) for s in self.splits]) for o in obj_ids]
+        label_w = max(len(r[0]) for r in rows)
+        col_w = [max([len(s.name)] + [len(r[1][i]) for r in rows]) for i, s in enumerate(self.splits)]
+        lines = [f"dataset {self.root}"]
+        lines.append(" " * label_w + "".join(f"  {s.name:>{w}}" for s, w in zip(self.splits, col_w)))
+        for label, values in rows:
+            lines.append(f"{label:<{label_w}}" + "".join(f"  {v:>{w}}" for v, w in zip(values, col_w)))
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The dataset
+
+
+class BopDataset:
+    """A dataset in the BOP format at ``root`` (e.g. ``.../bop/ycbv``). Reads files on demand.
+
+    ``models_info()`` and ``camera()`` are read once per ``BopDataset`` object; scene files are read anew on
+    every iteration of ``frames()``.
+    """
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        self._models_info: dict[str, Mapping[int, ModelInfo]] = {}
+        self._camera: list[Camera | None] = []  # empty until read
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: not a folder (expected a BOP dataset root)")
+
+    def __repr__(self) -> str:
+        return f"BopDataset({str(self.root)!r})"
+
+    @property
+    def name(self) -> str:
+        """The folder name, which BOP uses as the dataset name (``ycbv``, ``lmo``, ...)."""
+        return self.root.name
+
+    # -- models --------------------------------------------------------------------------------------------
+
+    def models_info(self, folder: str = "models") -> Mapping[int, ModelInfo]:
+        """obj_id -> ``ModelInfo`` from ``<folder>/models_info.json`` (``models`` or ``models_eval``)."""
+        if folder not in self._models_info:
+            self._models_info[folder] = self._read_models_info(self.root / folder / "models_info.json")
+        return self._models_info[folder]
+
+    @staticmethod
+    def _read_models_info(path: Path) -> Mapping[int, ModelInfo]:
+        from kppaf_core.objects import symmetry  # imported where used: it pulls in scipy
+
+        data = _mapping(_load_json(path), path, None)
+        infos: dict[int, ModelInfo] = {}
+        for key, entry in data.items():
+            obj_id = _id_key(key, path, "an object id")
+            prefix = repr(key)
+            entry = _mapping(entry, path, prefix)
+            diameter = _number(_require(entry, "diameter", path, prefix), path, f"{prefix}.diameter")
+            if diameter <= 0:
+                raise _fail(path, f"{prefix}.diameter", f"expected a positive number, got {diameter!r}")
+            mins = [_number(_require(entry, f"min_{a}", path, prefix), path, f"{prefix}.min_{a}") for a in "xyz"]
+            sizes = [
+                _number(_require(entry, f"size_{a}", path, prefix), path, f"{prefix}.size_{a}") for a in "xyz"
+            ]
+            try:  # the symmetry module's messages start with the field, e.g. "symmetries_discrete[0]: ..."
+                discrete = symmetry.discrete_from_bop(entry.get("symmetries_discrete"))
+                continuous = symmetry.continuous_from_bop(entry.get("symmetries_continuous"))
+            except ValueError as e:
+                raise DatasetError(f"{path}: {prefix}.{e}") from None
+            infos[obj_id] = ModelInfo(
+                obj_id=obj_id,
+                diameter_mm=diameter,
+                min_mm=np.array(mins),
+                size_mm=np.array(sizes),
+                symmetries_discrete=discrete,
+                symmetries_continuous=tuple(continuous),
+            )
+        return types.MappingProxyType(dict(sorted(infos.items())))
+
+    def obj_ids(self) -> list[int]:
+        """Object ids listed in ``models/models_info.json``, ascending."""
+        return list(self.models_info())
+
+    def model_path(self, obj_id: int, *, folder: str = "models") -> Path:
+        """Path of ``<folder>/obj_{obj_id:06d}.ply`` (``folder``: ``models``, ``models_eval``, ...)."""
+        if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)) or obj_id < 0:
+            raise ValueError(f"obj_id: expected a non-negative integer, got {obj_id!r}")
+        path = self.root / folder / f"obj_{int(obj_id):06d}.ply"
+        if not path.is_file():
+            others = sorted(p.name for p in self.root.glob("models*") if (p / path.name).is_file())
+            hint = f"; found in: {others}" if others else ""
+            raise DatasetError(f"{path}: file not found (no model for obj_id {obj_id}{hint})")
+        return path
+
+    # -- cameras and targets -------------------------------------------------------------------------------
+
+    def camera(self) -> Camera | None:
+        """The root's ``camera.json``, or None when the dataset has none."""
+        if not self._camera:
+            self._camera.append(self._read_camera(self.root / "camera.json"))
+        return self._camera[0]
+
+    @staticmethod
+    def _read_camera(path: Path) -> Camera | None:
+        if not path.is_file():
+            return None
+        data = _mapping(_load_json(path), path, None)
+        fx, fy, cx, cy = (_number(_require(data, k, path, ""), path, k) for k in ("fx", "fy", "cx", "cy"))
+        width = _integer(_require(data, "width", path, ""), path, "width")
+        height = _integer(_require(data, "height", path, ""), path, "height")
+        scale = _number(data["depth_scale"], path, "depth_scale") if "depth_scale" in data else None
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return Camera(width=width, height=height, K=K, depth_scale=scale)
+
+    def targets(self, name: str = "test_targets_bop19.json") -> list[Target]:
+        """The BOP targets file at the root: a list of ``Target(scene_id, im_id, obj_id, inst_count)``."""
+        path = self.root / name
+        data = _load_json(path)
+        if not isinstance(data, list):
+            raise _fail(path, "top level", f"expected a JSON list of targets, got {_type_name(data)}")
+        targets = []
+        for i, entry in enumerate(data):
+            entry = _mapping(entry, path, f"[{i}]")
+            values = [_integer(_require(entry, k, path, f"[{i}]"), path, f"[{i}].{k}") for k in Target._fields]
+            target = Target(*values)
+            if target.inst_count < 1:
+                raise _fail(path, f"[{i}].inst_count", f"expected a positive integer, got {target.inst_count}")
+            targets.append(target)
+        return targets
+
+    # -- splits, scenes, frames ----------------------------------------------------------------------------
+
+    def splits(self) -> list[str]:
+        """Sub-folders holding scene folders (``train_pbr``, ``test``, ...), sorted by name."""
+        found = []
+        for entry in sorted(os.scandir(self.root), key=lambda e: e.name):
+            if not entry.is_dir() or entry.name.startswith((".", "models")):
+                continue
+            with os.scandir(entry.path) as children:
+                if any(c.is_dir() and _SCENE_DIR_RE.match(c.name) for c in children):
+                    found.append(entry.name)
+        return found
+
+    def _split_dir(self, split: str) -> Path:
+        if not isinstance(split, str) or not split or "/" in split or "\\" in split or split in (".", ".."):
+            raise ValueError(f"split: expected a folder name such as 'test', got {split!r}")
+        path = self.root / split
+        if not path.is_dir():
+            raise DatasetError(f"{path}: no such split folder; splits: {self.splits()}")
+        return path
+
+    def scene_ids(self, split: str) -> list[int]:
+        """Scene ids (numeric folder names) of a split, ascending."""
+        split_dir = self._split_dir(split)
+        with os.scandir(split_dir) as entries:
+            return sorted(int(e.name) for e in entries if e.is_dir() and _SCENE_DIR_RE.match(e.name))
+
+    def _scene_dirs(self, split: str, scene_ids: Iterable[int] | None) -> list[tuple[int, Path]]:
+        split_dir = self._split_dir(split)
+        if scene_ids is None:
+            ids = self.scene_ids(split)
+        else:
+            ids = []
+            for s in scene_ids:
+                if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+                    raise ValueError(f"scene_ids: expected non-negative integers, got {s!r}")
+                ids.append(int(s))
+        dirs = []
+        for scene_id in ids:
+            scene_dir = split_dir / f"{scene_id:06d}"
+            if not scene_dir.is_dir():
+                raise DatasetError(f"{scene_dir}: no such scene folder (split {split!r}, scene {scene_id})")
+            dirs.append((scene_id, scene_dir))
+        return dirs
+
+    def frames(
+        self, split: str, scene_ids: Iterable[int] | None = None, obj_id: int | None = None
+    ) -> Iterator[Frame]:
+        """Frames of a split, scene by scene, images in ascending id order.
+
+        Reads each scene's ``scene_camera.json`` (required), ``scene_gt.json`` (absent in test sets whose
+        ground truth is withheld: frames then have no instances) and ``scene_gt_info.json`` (optional) once,
+        when the iteration reaches that scene. ``obj_id``: keep only that object's instances (``gt_id``
+        unchanged) and skip frames without it. No image is read.
+        """
+        if obj_id is not None and (isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer))):
+            raise ValueError(f"obj_id: expected an integer or None, got {obj_id!r}")
+        scene_dirs = self._scene_dirs(split, scene_ids)  # validate arguments before the first next()
+        return self._iter_frames(split, scene_dirs, None if obj_id is None else int(obj_id))
+
+    def _iter_frames(self, split: str, scene_dirs: list[tuple[int, Path]], obj_id: int | None) -> Iterator[Frame]:
+        for scene_id, scene_dir in scene_dirs:
+            yield from self._scene_frames(split, scene_id, scene_dir, obj_id)
+
+    def _default_depth_scale(self) -> float | None:
+        cam = self.camera()
+        return None if cam is None else cam.depth_scale
+
+    def _scene_frames(self, split: str, scene_id: int, scene_dir: Path, obj_id: int | None) -> Iterator[Frame]:
+        cam_path = scene_dir / "scene_camera.json"
+        gt_path = scene_dir / "scene_gt.json"
+        info_path = scene_dir / "scene_gt_info.json"
+        cameras = _mapping(_load_json(cam_path), cam_path, None)
+        gts = _mapping(_load_json(gt_path), gt_path, None) if gt_path.is_file() else None
+        infos = _mapping(_load_json(info_path), info_path, None) if info_path.is_file() else None
+        if gts is None:
+            _LOG.info("%s: absent, frames of scene %d have no ground truth", gt_path, scene_id)
+        for path, table in ((gt_path, gts), (info_path, infos)):
+            if table is not None:
+                for key in table:
+                    if key not in cameras:
+                        raise _fail(path, repr(key), f"image not listed in {cam_path.name}")
+        files = _SceneFiles(scene_dir)
+        default_scale = self._default_depth_scale()
+        _LOG.debug("%s: %d frames", scene_dir, len(cameras))
+
+        for im_id, key in sorted((_id_key(k, cam_path), k) for k in cameras):
+            instances: tuple[Instance, ...] = ()
+            if gts is not None:
+                instances = self._instances(im_id, key, gts, gt_path, infos, info_path, files, obj_id)
+                if obj_id is not None and not instances:
+                    continue
+            cam = _mapping(cameras[key], cam_path, repr(key))
+            K = _numbers(_require(cam, "cam_K", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_K").reshape(3, 3)
+            scale = default_scale
+            if "depth_scale" in cam:
+                scale = _number(cam["depth_scale"], cam_path, f"{key!r}.depth_scale")
+                if scale <= 0:
+                    raise _fail(cam_path, f"{key!r}.depth_scale", f"expected a positive number, got {scale!r}")
+            T_cam_world = None
+            if "cam_R_w2c" in cam or "cam_t_w2c" in cam:
+                R = _numbers(_require(cam, "cam_R_w2c", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_R_w2c")
+                t = _numbers(_require(cam, "cam_t_w2c", cam_path, repr(key)), 3, cam_path, f"{key!r}.cam_t_w2c")
+                T_cam_world = rigid(R.reshape(3, 3), t)
+            stem = f"{im_id:06d}"
+            yield Frame(
+                split=split,
+                scene_id=scene_id,
+                im_id=im_id,
+                K=K,
+                depth_scale=scale,
+                rgb_path=files.rgb.get(stem),
+                depth_path=files.depth.get(stem),
+                instances=instances,
+                T_cam_world=T_cam_world,
+            )
+
+    @staticmethod
+    def _instances(
+        im_id: int,
+        key: str,
+        gts: dict[str, Any],
+        gt_path: Path,
+        infos: dict[str, Any] | None,
+        info_path: Path,
+        files: _SceneFiles,
+        obj_id: int | None,
+    ) -> tuple[Instance, ...]:
+        if key not in gts:
+            raise _fail(gt_path, repr(key), "missing (the image is listed in scene_camera.json)")
+        gt_list = gts[key]
+        if not isinstance(gt_list, list):
+            raise _fail(gt_path, repr(key), f"expected a list of instances, got {_type_name(gt_list)}")
+        info_list: list[Any] | None = None
+        if infos is not None:
+            if key not in infos:
+                raise _fail(info_path, repr(key), "missing (the image is listed in scene_camera.json)")
+            info_list = infos[key]
+            if not isinstance(info_list, list):
+                raise _fail(info_path, repr(key), f"expected a list of instances, got {_type_name(info_list)}")
+            if len(info_list) != len(gt_list):
+                msg = f"expected {len(gt_list)} entries as in scene_gt.json, got {len(info_list)}"
+                raise _fail(info_path, repr(key), msg)
+        instances = []
+        for gt_id, gt in enumerate(gt_list):
+            f = f"{key!r}[{gt_id}]"
+            gt = _mapping(gt, gt_path, f)
+            this_obj = _integer(_require(gt, "obj_id", gt_path, f), gt_path, f"{f}.obj_id")
+            if obj_id is not None and this_obj != obj_id:
+                continue
+            R = _numbers(_require(gt, "cam_R_m2c", gt_path, f), 9, gt_path, f"{f}.cam_R_m2c").reshape(3, 3)
+            t = _numbers(_require(gt, "cam_t_m2c", gt_path, f), 3, gt_path, f"{f}.cam_t_m2c")
+            extra: dict[str, Any] = {}
+            if info_list is not None:
+                info = _mapping(info_list[gt_id], info_path, f)
+                if "visib_fract" in info:
+                    extra["visib_fract"] = _number(info["visib_fract"], info_path, f"{f}.visib_fract")
+                for name in ("bbox_obj", "bbox_visib"):
+                    if name in info:
+                        extra[name] = _bbox(info[name], info_path, f"{f}.{name}")
+                for name in ("px_count_all", "px_count_visib"):
+                    if name in info:
+                        extra[name] = _integer(info[name], info_path, f"{f}.{name}")
+            mask_stem = f"{im_id:06d}_{gt_id:06d}"
+            instances.append(
+                Instance(
+                    obj_id=this_obj,
+                    gt_id=gt_id,
+                    R_cam_obj=R,
+                    t_cam_obj_mm=t,
+                    mask_path=files.mask.get(mask_stem),
+                    mask_visib_path=files.mask_visib.get(mask_stem),
+                    **extra,
+                )
+            )
+        return tuple(instances)
+
+    # -- summary -------------------------------------------------------------------------------------------
+
+    def summary(self, split: str | None = None) -> DatasetSummary:
+        """Scenes, frames and instances per object of one split, or of every split.
+
+        Counts come from the scene JSON files (frames: ``scene_camera.json``; instances: ``scene_gt.json``);
+        poses are not validated here, ``frames()`` does that.
+        """
+        names = self.splits() if split is None else [split]
+        summaries = []
+        for name in names:
+            scene_dirs = self._scene_dirs(name, None)
+            num_frames = 0
+            counts: dict[int, int] = {}
+            for _, scene_dir in scene_dirs:
+                cam_path = scene_dir / "scene_camera.json"
+                num_frames += len(_mapping(_load_json(cam_path), cam_path, None))
+                gt_path = scene_dir / "scene_gt.json"
+                if not gt_path.is_file():
+                    continue
+                for key, gt_list in _mapping(_load_json(gt_path), gt_path, None).items():
+                    if not isinstance(gt_list, list):
+                        raise _fail(gt_path, repr(key), f"expected a list of instances, got {_type_name(gt_list)}")
+                    for gt_id, gt in enumerate(gt_list):
+                        f = f"{key!r}[{gt_id}]"
+                        gt = _mapping(gt, gt_path, f)
+                        o = _integer(_require(gt, "obj_id", gt_path, f), gt_path, f"{f}.obj_id")
+                        counts[o] = counts.get(o, 0) + 1
+            summaries.append(SplitSummary(name, len(scene_dirs), num_frames, counts))
+        return DatasetSummary(root=self.root, splits=tuple(summaries))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# BOP results CSV
+
+
+@dataclass(frozen=True, eq=False)
+class PoseResult:
+    """One estimated pose, one line of a BOP results CSV.
+
+    ``R``: (3, 3) float64 and ``t_mm``: (3,) float64, model to camera as ``T_cam_obj``. ``time_s``: seconds
+    spent on the whole image (the same on every row of an image), -1 if unknown.
+    """
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    R: np.ndarray
+    t_mm: np.ndarray
+    time_s: float = -1.0
+
+    def __post_init__(self) -> None:
+        for name in ("scene_id", "im_id", "obj_id"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
+            _set(self, name, int(value))
+        score = float(self.score)
+        if not math.isfinite(score):
+            raise ValueError(f"score: expected a finite number, got {self.score!r}")
+        _set(self, "score", score)
+        _set(self, "R", _as_array(self.R, (3, 3), "R"))
+        _set(self, "t_mm", _as_array(self.t_mm, (3,), "t_mm"))
+        time_s = float(self.time_s)
+        if not (math.isfinite(time_s) and (time_s >= 0 or time_s == -1)):
+            raise ValueError(f"time_s: expected seconds >= 0 or -1 (unknown), got {self.time_s!r}")
+        _set(self, "time_s", time_s)
+
+    @property
+    def T_cam_obj(self) -> np.ndarray:
+        """(4, 4) float64, translation in mm."""
+        return rigid(self.R, self.t_mm)
+
+
+def results_csv_name(method: str, dataset: str, split: str) -> str:
+    """BOP's results file name ``METHOD_DATASET-SPLIT.csv``; METHOD may not contain ``_``.
+
+    >>> results_csv_name("kppaf", "ycbv", "test")
+    'kppaf_ycbv-test.csv'
+    """
+    for name, value in (("method", method), ("dataset", dataset), ("split", split)):
+        if not isinstance(value, str) or not value:
+            raise ValueError(f"{name}: expected a non-empty string, got {value!r}")
+        if any(c in value for c in "/\\,") or any(c.isspace() for c in value):
+            raise ValueError(f"{name}: {value!r} may not contain '/', '\\', ',' or whitespace")
+    if "_" in method:
+        raise ValueError(
+            f"method: {method!r} contains '_': BOP splits the file name METHOD_DATASET-SPLIT.csv at the first"
+            " '_', so write e.g. 'kppaf-v2' instead"
+        )
+    if "_" in dataset or "-" in dataset:
+        raise ValueError(f"dataset: {dataset!r} may not contain '_' or '-' (BOP names: ycbv, lmo, tless, ...)")
+    if "_" in split:
+        raise ValueError(f"split: {split!r} may not contain '_' (BOP writes a split type as 'test-primesense')")
+    return f"{method}_{dataset}-{split}.csv"
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))  # shortest string that reads back to the same float64
+
+
+def write_results_csv(path: str | os.PathLike[str], rows: Iterable[PoseResult]) -> Path:
+    """Write BOP results atomically (a temporary file in the same folder, then ``os.replace``).
+
+    Floats are written at full precision, so ``read_results_csv`` gives back the same numbers. Raises
+    ValueError if the rows of one image disagree on ``time_s`` (BOP requires one time per image).
+    """
+    path = Path(path)
+    rows = list(rows)
+    times: dict[tuple[int, int], float] = {}
+    for i, row in enumerate(rows):
+        if not isinstance(row, PoseResult):
+            raise ValueError(f"rows[{i}]: expected a PoseResult, got {type(row).__name__}")
+        key = (row.scene_id, row.im_id)
+        if times.setdefault(key, row.time_s) != row.time_s:
+            raise ValueError(
+                f"rows[{i}]: time_s {row.time_s!r} differs from {times[key]!r} on another row of scene"
+                f" {row.scene_id} image {row.im_id}: BOP needs one time per image"
+            )
+    lines = [RESULTS_CSV_HEADER]
+    for row in rows:
+        R = " ".join(_fmt(v) for v in row.R.ravel())  # row-major
+        t = " ".join(_fmt(v) for v in row.t_mm)
+        lines.append(f"{row.scene_id},{row.im_id},{row.obj_id},{_fmt(row.score)},{R},{t},{_fmt(row.time_s)}")
+    text = "\n".join(lines) + "\n"
+
+    atomic_write_text(path, text)
+    _LOG.info("%s: wrote %d poses", path, len(rows))
+    return path
+
+
+def _csv_numbers(text: str, n: int, where: str) -> np.ndarray:
+    parts = text.split()
+    if len(parts) != n:
+        raise DatasetError(f"{where}: expected {n} numbers separated by spaces, got {len(parts)}")
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise DatasetError(f"{where}: expected {n} numbers separated by spaces, got {text!r}") from None
+    if not np.all(np.isfinite(values)):
+        raise DatasetError(f"{where}: expected finite numbers, got {text!r}")
+    return values
+
+
+def read_results_csv(path: str | os.PathLike[str]) -> list[PoseResult]:
+    """Read a BOP results CSV. Errors name the file, the line number (1 = header) and the column."""
+    path = Path(path)
+    text = _read_text(path, "utf-8-sig")
+    lines = text.splitlines()
+    if not lines or lines[0].strip().replace(" ", "") != RESULTS_CSV_HEADER:
+        got = lines[0] if lines else ""
+        raise DatasetError(f"{path}: line 1: expected the header {RESULTS_CSV_HEADER!r}, got {got!r}")
+    results = []
+    for lineno, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cols = line.split(",")
+        if len(cols) != len(_CSV_COLUMNS):
+            raise DatasetError(f"{path}: line {lineno}: expected {len(_CSV_COLUMNS)} columns, got {len(cols)}")
+
+        where = [f"{path}: line {lineno}, column {i + 1} ({name})" for i, name in enumerate(_CSV_COLUMNS)]
+        ids = []
+        for i in range(3):
+            s = cols[i].strip()
+            if not s.isdigit():
+                raise DatasetError(f"{where[i]}: expected a non-negative integer, got {cols[i]!r}")
+            ids.append(int(s))
+        score = _csv_numbers(cols[3], 1, where[3])[0]
+        R = _csv_numbers(cols[4], 9, where[4]).reshape(3, 3)
+        t = _csv_numbers(cols[5], 3, where[5])
+        time_s = _csv_numbers(cols[6], 1, where[6])[0]
+        if not (time_s >= 0 or time_s == -1):
+            raise DatasetError(f"{where[6]}: expected seconds >= 0 or -1 (unknown), got {cols[6]!r}")
+        results.append(PoseResult(ids[0], ids[1], ids[2], float(score), R, t, float(time_s)))
+    return results
+
+

@@ -1,0 +1,355 @@
+"""Evaluation on a BOP split: predictions matched to ground truth, ADD / ADD-S / 2D projection AuC per
+object in the paper's format, MSSD / MSPD recalls, the BOP results CSV and accuracy-threshold curves.
+
+Each estimate is matched to the closest ground truth of its class (by translation), one to one; a ground
+truth left without an estimate counts as a failure at every threshold. The ADD column uses ADD-S for the
+objects the chosen convention calls symmetric (PoseCNN's "ADD(-S)"); the ADD-S column uses ADD-S for all.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Literal, Sequence
+
+import numpy as np
+
+from kppaf_core.evaluation import metrics as M
+
+Convention = Literal["bop", "posecnn", "keypoints"]
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """What scoring one object needs: dense model points, their KD-tree, diameter and symmetries."""
+
+    obj_id: int
+    pts_mm: np.ndarray  # (N, 3)
+    tree: object
+    diameter_mm: float
+    symmetries: np.ndarray  # (S, 4, 4) identity first
+    symmetric: bool
+    render_model: object | None = None  # render.RenderModel, for VSD
+
+
+@dataclass(frozen=True)
+class InstanceScore:
+    """One ground-truth instance and the estimate matched to it (errors inf when none was)."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    gt_id: int
+    matched: bool
+    add_mm: float
+    adds_mm: float
+    proj2d_px: float
+    mssd_mm: float
+    mspd_px: float
+    vsd: tuple[float, ...] | None = None  # VSD error per tau (vsd.VSD_TAU_FRACTIONS), None when not scored
+    est_index: int | None = None  # the matched estimate's index in the instances given to score_frame
+
+
+@dataclass
+class EvalResult:
+    scores: list[InstanceScore] = field(default_factory=list)
+    estimates: list = field(default_factory=list)  # bop.PoseResult, for the results CSV
+    models: dict[int, ObjectModel] = field(default_factory=dict)
+    image_widths: list[int] = field(default_factory=list)
+    timings_ms: list[dict] = field(default_factory=list)
+
+    def table(self) -> dict[str, dict[str, float]]:
+        """Per object (by obj_id, plus ``mean``): ``ADD``, ``ADD-S``, ``2D`` AuC in percent, ``MSSD`` and
+        ``MSPD`` recall, and the instance count ``n``."""
+        out: dict[str, dict[str, float]] = {}
+        width = int(np.median(self.image_widths)) if self.image_widths else 640
+        for oid in sorted({s.obj_id for s in self.scores}):
+            rows = [s for s in self.scores if s.obj_id == oid]
+            model = self.models[oid]
+            add = np.array([s.adds_mm if model.symmetric else s.add_mm for s in rows])
+            vsd_rows = [s.vsd for s in rows]
+            entry_vsd = float("nan")
+            if vsd_rows and all(v is not None for v in vsd_rows):
+                from kppaf_core.evaluation.vsd import bop_recall_vsd
+
+                entry_vsd = bop_recall_vsd(np.array(vsd_rows, dtype=np.float64))
+            out[str(oid)] = {
+                "ADD": M.auc_posecnn(add, M.ADD_AUC_MAX_MM),
+                "ADD-S": M.auc_posecnn(np.array([s.adds_mm for s in rows]), M.ADD_AUC_MAX_MM),
+                "2D": M.auc_posecnn(np.array([s.proj2d_px for s in rows]), M.PROJ_AUC_MAX_PX),
+                "MSSD": M.bop_recall_mssd(np.array([s.mssd_mm for s in rows]), model.diameter_mm),
+                "MSPD": M.bop_recall_mspd(np.array([s.mspd_px for s in rows]), width),
+                "VSD": entry_vsd,
+                "n": len(rows),
+            }
+            e = out[str(oid)]
+            e["AR"] = float(np.mean([e["VSD"], e["MSSD"], e["MSPD"]])) if math.isfinite(entry_vsd) else float("nan")
+        if out:
+            keys = ("ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "AR")
+            out["mean"] = {k: float(np.mean([v[k] for v in out.values()])) for k in keys}
+            out["mean"]["n"] = sum(v["n"] for k, v in out.items() if k != "mean")
+        return out
+
+    def summary(self) -> dict[str, float]:
+        """The mean AuCs (ADD, ADD-S, 2D) over objects; empty when nothing was scored."""
+        t = self.table()
+        return {k: t["mean"][k] for k in ("ADD", "ADD-S", "2D")} if t else {}
+
+
+def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "keypoints",
+                  symmetric_by_keypoints: dict[int, bool] | None = None, renderable: bool = False
+                  ) -> dict[int, ObjectModel]:
+    """Dense model points, trees, diameters and symmetry sets of the dataset's models.
+
+    ``convention`` decides which objects the ADD column scores with ADD-S: ``bop`` and ``posecnn`` are
+    YCB-V's two lists, ``keypoints`` uses the symmetries of the keypoint sets (and models_info).
+    """
+    from kppaf_core.objects.mesh import load_mesh
+    from kppaf_core.objects.symmetry import symmetry_transforms
+
+    infos = dataset.models_info()
+    models = {}
+    for oid in obj_ids:
+        info = infos.get(oid)
+        mesh = load_mesh(dataset.model_path(oid), "mm").mesh
+        pts = np.asarray(mesh.vertices, dtype=np.float64)
+        syms = symmetry_transforms(info.symmetries_discrete, info.symmetries_continuous) if info else np.eye(4)[None]
+        if convention == "keypoints":
+            symmetric = (symmetric_by_keypoints or {}).get(oid, False) or len(syms) > 1
+        else:
+            symmetric = oid in M.symmetric_ids(convention)
+        diameter = float(info.diameter_mm) if info else float(M_diameter(pts))
+        render_model = None
+        if renderable:
+            from kppaf_core.data.render import RenderModel
+
+            render_model = RenderModel.from_mesh(mesh)
+        models[oid] = ObjectModel(oid, pts, M.make_tree(pts), diameter, syms, symmetric, render_model)
+    return models
+
+
+def M_diameter(pts: np.ndarray) -> float:
+    from kppaf_core.objects.mesh import diameter
+
+    return diameter(pts)
+
+
+def _match(estimates: list, gts: list) -> list[tuple[int, int]]:
+    """One-to-one matching of estimates to ground truths of one class in one frame, as ``(estimate index,
+    gt index)`` pairs.
+
+    Only the ``len(gts)`` estimates with the highest ``score`` take part (BOP's rule for a known number of
+    instances: extra guesses cannot buy a match), then pairs are taken greedily by translation distance.
+    """
+    if not estimates or not gts:
+        return []
+    order = sorted(range(len(estimates)), key=lambda i: -float(estimates[i].score))  # stable: ties keep order
+    top = order[: len(gts)]
+    d = np.array([[np.linalg.norm(estimates[i].t_cam_obj_mm - g.t_cam_obj_mm) for g in gts] for i in top])
+    pairs = []
+    used_e, used_g = set(), set()
+    for flat in np.argsort(d, axis=None, kind="stable"):
+        r, j = divmod(int(flat), len(gts))
+        if r not in used_e and j not in used_g:
+            pairs.append((top[r], j))
+            used_e.add(r)
+            used_g.add(j)
+    return pairs
+
+
+def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, time_s: float = -1.0,
+                depth_test_mm: np.ndarray | None = None, min_visib: float = 0.0) -> tuple[list[InstanceScore], list]:
+    """Scores of a frame's ground-truth instances of the evaluated objects, and its estimates as CSV rows.
+
+    Each ground truth is scored against the estimate ``_match`` pairs it with: of a class with n instances
+    in the frame, only the n highest-scored estimates count (all of them are written as rows).
+
+    ``min_visib``: ground truths less visible than this (``visib_fract`` of scene_gt_info.json) are not
+    targets: they are neither scored nor matched, as in BOP 2019, whose targets are the instances at least
+    0.1 visible. 0 scores every annotated instance (the YCB-Video toolbox's rule).
+
+    With the frame's depth image and renderable models, VSD is scored too (the estimate and the ground
+    truth rendered alone, compared with the frame's depth as BOP 2019 does).
+    """
+    from kppaf_core.data.bop import PoseResult
+
+    scores, rows = [], []
+    for oid, model in models.items():
+        gts = target_instances(frame, oid, min_visib)
+        est_idx = [n for n, e in enumerate(instances) if e.obj_id == oid and e.has_pose]
+        ests = [instances[n] for n in est_idx]
+        for e in ests:
+            rows.append(PoseResult(frame.scene_id, frame.im_id, oid, float(e.score), e.R_cam_obj, e.t_cam_obj_mm,
+                                   time_s))
+        matched = dict((j, i) for i, j in _match(ests, gts))
+        for j, g in enumerate(gts):
+            if j not in matched:
+                inf = math.inf
+                no_vsd = None if depth_test_mm is None or model.render_model is None else (inf,) * 10
+                scores.append(InstanceScore(frame.scene_id, frame.im_id, oid, g.gt_id, False, inf, inf, inf, inf, inf,
+                                            no_vsd))
+                continue
+            e = ests[matched[j]]
+            args = (e.R_cam_obj, e.t_cam_obj_mm, g.R_cam_obj, g.t_cam_obj_mm)
+            scores.append(InstanceScore(
+                frame.scene_id, frame.im_id, oid, g.gt_id, True,
+                add_mm=M.add(*args, model.pts_mm),
+                adds_mm=M.adds(*args, model.pts_mm, tree=model.tree),
+                proj2d_px=M.proj2d(*args, frame.K, model.pts_mm),
+                mssd_mm=M.mssd(*args, model.pts_mm, model.symmetries),
+                mspd_px=M.mspd(*args, frame.K, model.pts_mm, model.symmetries),
+                vsd=_vsd(model, e, g, frame.K, depth_test_mm),
+                est_index=est_idx[matched[j]],
+            ))
+    return scores, rows
+
+
+def target_instances(frame, obj_id: int, min_visib: float = 0.0) -> list:
+    """The ground truths of ``obj_id`` in ``frame`` that are scored: those at least ``min_visib`` visible.
+
+    Raises:
+        ValueError: ``min_visib > 0`` and an instance has no ``visib_fract`` (no scene_gt_info.json entry).
+    """
+    gts = [g for g in frame.instances if g.obj_id == obj_id]
+    if min_visib <= 0.0:
+        return gts
+    for g in gts:
+        if g.visib_fract is None:
+            raise ValueError(f"scene {frame.scene_id} image {frame.im_id} gt_id {g.gt_id}: no visib_fract in "
+                             f"scene_gt_info.json to compare with the minimum visible fraction {min_visib}")
+    return [g for g in gts if g.visib_fract >= min_visib]
+
+
+def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray | None) -> tuple[float, ...] | None:
+    if depth_test_mm is None or model.render_model is None:
+        return None
+    from kppaf_core.data.render import render_depth
+    from kppaf_core.evaluation.vsd import VSD_DELTA_MM, vsd, vsd_taus
+
+    hw = depth_test_mm.shape
+    d_est = render_depth([(model.render_model, est.R_cam_obj, est.t_cam_obj_mm)], K, hw)
+    d_gt = render_depth([(model.render_model, gt.R_cam_obj, gt.t_cam_obj_mm)], K, hw)
+    errors = vsd(d_est, d_gt, depth_test_mm, delta_mm=VSD_DELTA_MM, taus=vsd_taus(model.diameter_mm))
+    return tuple(float(v) for v in errors)
+
+
+def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
+                    progress: bool = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
+    """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
+    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth."""
+    obj_ids = [o.obj_id for o in predictor.objects]
+    models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
+                           symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
+    result = EvalResult(models=models)
+    iterator = frames
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
+    for frame in iterator:
+        rgb = frame.load_rgb()
+        pred = predictor(rgb, frame.K)
+        depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
+        scores, rows = score_frame(frame, pred.instances, models, time_s=pred.timings_ms["total"] / 1e3,
+                                   depth_test_mm=depth, min_visib=min_visib)
+        result.scores.extend(scores)
+        result.estimates.extend(rows)
+        result.image_widths.append(rgb.shape[1])
+        result.timings_ms.append(pred.timings_ms)
+    return result
+
+
+def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int, str] | None = None) -> str:
+    """The paper's table as Markdown: one row per object, AuC columns per decoding mode."""
+    names = names or {}
+    modes = list(tables)
+    cols = ["ADD", "ADD-S", "2D"]
+    head = "| object | " + " | ".join(f"{c} ({m})" if len(modes) > 1 else c for m in modes for c in cols) + " | n |"
+    sep = "|---|" + "---:|" * (len(modes) * len(cols) + 1)
+    lines = [head, sep]
+    first = tables[modes[0]]
+    for key in first:
+        label = "**mean**" if key == "mean" else names.get(int(key), f"obj {key}")
+        vals = " | ".join(f"{tables[m].get(key, {}).get(c, float('nan')):.1f}" for m in modes for c in cols)
+        lines.append(f"| {label} | {vals} | {int(first[key]['n'])} |")
+    bop = ("VSD", "MSSD", "MSPD", "AR")
+    if any(math.isfinite(v.get("MSSD", float("nan"))) for v in first.values()):
+        lines += ["", f"BOP recalls ({modes[0]}):", "", "| object | " + " | ".join(bop) + " |",
+                  "|---|" + "---:|" * len(bop)]
+        for key in first:
+            label = "**mean**" if key == "mean" else names.get(int(key), f"obj {key}")
+            vals = " | ".join("-" if not math.isfinite(first[key].get(c, float("nan"))) else f"{first[key][c]:.3f}"
+                              for c in bop)
+            lines.append(f"| {label} | {vals} |")
+    return "\n".join(lines) + "\n"
+
+
+def curves_png(result: EvalResult, path: Path, names: dict[int, str] | None = None) -> Path:
+    """Accuracy-threshold curves (ADD(-S) and ADD-S to 10 cm, 2D projection to 40 px), one line per object."""
+    import cv2
+
+    names = names or {}
+    panels = [("ADD(-S) [mm]", M.ADD_AUC_MAX_MM, lambda s, m: s.adds_mm if m.symmetric else s.add_mm),
+              ("ADD-S [mm]", M.ADD_AUC_MAX_MM, lambda s, m: s.adds_mm),
+              ("2D projection [px]", M.PROJ_AUC_MAX_PX, lambda s, m: s.proj2d_px)]
+    pw, ph, pad = 360, 280, 50
+    img = np.full((ph + 2 * pad, len(panels) * (pw + pad) + pad, 3), 255, np.uint8)
+    colours = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
+    oids = sorted({s.obj_id for s in result.scores})
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for p, (title, max_t, err_of) in enumerate(panels):
+        x0, y0 = pad + p * (pw + pad), pad
+        cv2.rectangle(img, (x0, y0), (x0 + pw, y0 + ph), (0, 0, 0), 1)
+        cv2.putText(img, title, (x0, y0 - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        for frac in (0.0, 0.5, 1.0):
+            cv2.putText(img, f"{frac * max_t:g}", (x0 + int(frac * pw) - 10, y0 + ph + 18), font, 0.4, (0, 0, 0), 1)
+            cv2.putText(img, f"{frac:.1f}", (x0 - 32, y0 + ph - int(frac * ph) + 4), font, 0.4, (0, 0, 0), 1)
+        for c, oid in enumerate(oids):
+            errors = np.array([err_of(s, result.models[oid]) for s in result.scores if s.obj_id == oid])
+            thr, acc = M.accuracy_curve(errors, max_t)
+            pts = np.stack([x0 + thr / max_t * pw, y0 + ph - acc * ph], axis=1).astype(np.int32)
+            colour = colours[c % len(colours)][::-1]
+            cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+            if p == 0:
+                cv2.putText(img, names.get(oid, f"obj {oid}"), (x0 + 8, y0 + 18 + 16 * c), font, 0.45, colour, 1,
+                            cv2.LINE_AA)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+    return path
+
+
+def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, dataset_name: str, split: str,
+                 names: dict[int, str] | None = None) -> dict[str, Path]:
+    """Write ``results.md``, ``results.json``, the BOP CSV and ``curves.png`` into ``out_dir``."""
+    from kppaf_core.data.bop import results_csv_name, write_results_csv
+    from kppaf_core.atomic import atomic_write_text
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "markdown": out_dir / "results.md",
+        "json": out_dir / "results.json",
+        "csv": out_dir / results_csv_name("kppaf", re.sub(r"[^A-Za-z0-9]", "", dataset_name) or "dataset",
+                                          re.sub(r"[^A-Za-z0-9]", "", split) or "split"),
+        "curves": out_dir / "curves.png",
+    }
+    atomic_write_text(paths["markdown"], format_table(tables, names))
+    def finite(v):  # JSON has no infinity or NaN: an unmatched instance's errors, unscored metrics are null
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    doc = finite({"dataset": dataset_name, "split": split, "tables": tables,
+                  "instances": [asdict(s) for s in result.scores]})
+    atomic_write_text(paths["json"], json.dumps(doc, indent=2) + "\n")
+    write_results_csv(paths["csv"], result.estimates)
+    curves_png(result, paths["curves"], names)
+    return paths

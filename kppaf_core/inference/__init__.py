@@ -1,0 +1,1 @@
+"""Inference: heatmap peaks, PAF grouping, PnP-RANSAC, and ``predict`` composing them behind the network."""

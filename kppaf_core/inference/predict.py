@@ -1,0 +1,251 @@
+"""Prediction: image + K -> network -> peaks -> grouping -> PnP, with per-stage timings.
+
+``decode`` is the CPU half on its own (maps in, poses out), so that a caller holding cached network
+output (the inspection page's decode debugger) can re-run it with other settings.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from kppaf_core.learning.config import DecodeConfig
+from kppaf_core.learning.dataset import ObjectSpec, apply_affine, invert, letterbox
+from kppaf_core.inference.grouping import group, heatmaps_only
+from kppaf_core.inference.peaks import cell_centre_px, find_peaks, px_to_cell
+from kppaf_core.inference.pnp import solve_instances
+
+
+@dataclass(frozen=True)
+class PredictedInstance:
+    """One detected object instance.
+
+    Attributes:
+        obj_id: its class.
+        uv_px: ``(K, 2)`` keypoints in the ORIGINAL image's pixels, NaN where missing.
+        keypoint_score: ``(K,)`` heatmap value of each keypoint, NaN where missing.
+        score: grouping score (sum of peak and edge scores).
+        R_cam_obj, t_cam_obj_mm: the PnP pose, or None when PnP failed (fewer than 4 keypoints...).
+        inliers: ``(K,) bool`` PnP inliers (all False without a pose).
+        reproj_error_px: mean reprojection error of the inliers (NaN without a pose).
+    """
+
+    obj_id: int
+    uv_px: np.ndarray
+    keypoint_score: np.ndarray
+    score: float
+    R_cam_obj: np.ndarray | None
+    t_cam_obj_mm: np.ndarray | None
+    inliers: np.ndarray
+    reproj_error_px: float
+
+    @property
+    def has_pose(self) -> bool:
+        return self.R_cam_obj is not None
+
+    def to_dict(self) -> dict:
+        def lst(a):
+            return None if a is None else np.where(np.isfinite(a), a, np.nan).tolist()
+
+        return {"obj_id": self.obj_id, "score": self.score, "uv_px": lst(self.uv_px),
+                "keypoint_score": lst(self.keypoint_score), "R_cam_obj": lst(self.R_cam_obj),
+                "t_cam_obj_mm": lst(self.t_cam_obj_mm), "inliers": self.inliers.tolist(),
+                "reproj_error_px": self.reproj_error_px}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    instances: list[PredictedInstance]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """``preprocess``, ``network``, ``peaks_grouping``, ``pnp`` (and ``total``)."""
+
+    def to_dict(self) -> dict:
+        return {"instances": [i.to_dict() for i in self.instances], "timings_ms": self.timings_ms}
+
+
+def decode(
+    heatmaps: np.ndarray,
+    pafs: np.ndarray,
+    objects: Sequence[ObjectSpec],
+    K: np.ndarray,
+    *,
+    A_in_img: np.ndarray,
+    input_hw: tuple[int, int],
+    cfg: DecodeConfig = DecodeConfig(),
+) -> tuple[list[PredictedInstance], dict[str, float]]:
+    """Network maps -> instances with poses.
+
+    Args:
+        heatmaps: ``(sum K_c + 1, Hm, Wm)`` float32, classes in ``objects`` order, background last.
+        pafs: ``(sum 2 E_c, Hm, Wm)`` float32.
+        objects: the classes, in channel order.
+        K: ``(3, 3)`` intrinsics of the ORIGINAL image.
+        A_in_img: the 2x3 affine from original image pixels to network-input pixels (``letterbox``).
+        input_hw: the network input's ``(H, W)``.
+
+    Returns:
+        The instances (keypoints in original image pixels) and timings ``peaks_grouping``, ``pnp`` in ms.
+    """
+    n_kp = sum(o.num_keypoints for o in objects)
+    n_paf = sum(2 * len(o.edges) for o in objects)
+    if heatmaps.shape[0] != n_kp + 1 or pafs.shape[0] != n_paf:
+        raise ValueError(f"maps should have {n_kp + 1} heatmap and {n_paf} PAF channels for these objects, "
+                         f"got {heatmaps.shape[0]} and {pafs.shape[0]}")
+    A_img_in = invert(A_in_img)
+    t0 = time.perf_counter()
+    grouped = []
+    k0 = e0 = 0
+    for obj in objects:
+        hm = heatmaps[k0 : k0 + obj.num_keypoints]  # (K, Hm, Wm)
+        pf = pafs[e0 : e0 + 2 * len(obj.edges)]  # (2E, Hm, Wm)
+        k0 += obj.num_keypoints
+        e0 += 2 * len(obj.edges)
+        if cfg.mode == "heatmaps":
+            insts = heatmaps_only(hm, cfg=cfg.peaks)
+            insts = [i for i in insts if i.num_keypoints >= cfg.group.min_keypoints]
+        else:
+            insts = group(find_peaks(hm, cfg=cfg.peaks), pf, obj.edges, obj.num_keypoints, cfg=cfg.group,
+                          image_hw=input_hw)
+        grouped.append((obj, insts))
+    t1 = time.perf_counter()
+    out: list[PredictedInstance] = []
+    for obj, insts in grouped:
+        # Keypoints back into the original image, where K holds.
+        mapped = [_in_image(i, A_img_in) for i in insts]
+        solved = solve_instances(mapped, obj.xyz_mm, K, cfg=cfg.pnp, keep=cfg.keep)
+        posed = {id(inst) for inst, _ in solved}
+        for inst, res in solved:
+            out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
+                                         res.R_cam_obj, res.t_cam_obj_mm, res.inliers, float(res.reproj_error_px)))
+        if cfg.keep == "all" or not solved:
+            # Instances without a pose are still shown (the inspection page explains why they failed).
+            for inst in mapped if cfg.keep == "all" else mapped[:1]:
+                if id(inst) not in posed:
+                    out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
+                                                 None, None, np.zeros(obj.num_keypoints, bool), float("nan")))
+    t2 = time.perf_counter()
+    return out, {"peaks_grouping": (t1 - t0) * 1e3, "pnp": (t2 - t1) * 1e3}
+
+
+def _in_image(inst, A_img_in: np.ndarray):
+    from dataclasses import replace
+
+    return replace(inst, uv_px=apply_affine(A_img_in, inst.uv_px))
+
+
+def scaled_hw(input_hw: tuple[int, int], scale: float, stride: int) -> tuple[int, int]:
+    """``input_hw`` times ``scale``, rounded to multiples of ``stride``."""
+    return tuple(max(stride, int(round(n * scale / stride)) * stride) for n in input_hw)
+
+
+def resample_maps(maps: np.ndarray, A_src: np.ndarray, A_dst: np.ndarray, dst_hw: tuple[int, int],
+                  stride: int) -> np.ndarray:
+    """Maps on the grid of one network input -> the grid of another input of the same image.
+
+    Args:
+        maps: ``(C, Hs, Ws)`` float32 on the source input's grid (cell ``(i, j)`` centred at input pixel
+            ``j * stride + stride / 2 - 0.5``).
+        A_src, A_dst: the 2x3 image-to-input affines of the source and destination inputs.
+        dst_hw: the destination input's ``(H, W)`` in pixels.
+
+    Returns:
+        ``(C, H / stride, W / stride)``: the source maps sampled (bilinear, edges replicated) at the
+        destination cells' centres.
+    """
+    import cv2
+
+    hd, wd = dst_hw[0] // stride, dst_hw[1] // stride
+    jj, ii = np.meshgrid(np.arange(wd), np.arange(hd))
+    centres = cell_centre_px(np.stack([jj.ravel(), ii.ravel()], axis=1), stride)  # destination input px
+    src = px_to_cell(apply_affine(A_src, apply_affine(invert(A_dst), centres)), stride)  # source cells
+    map_x = src[:, 0].reshape(hd, wd).astype(np.float32)
+    map_y = src[:, 1].reshape(hd, wd).astype(np.float32)
+    return np.stack([cv2.remap(m, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                     for m in np.asarray(maps, dtype=np.float32)])
+
+
+class Predictor:
+    """A trained network with its objects and decoder: ``predictor(image_rgb, K) -> Prediction``."""
+
+    def __init__(self, model, objects: Sequence[ObjectSpec], *, input_hw: tuple[int, int],
+                 decode_cfg: DecodeConfig = DecodeConfig(), device: str = "cpu"):
+        self.model = model.to(device).eval()
+        self.objects = list(objects)
+        self.input_hw = tuple(input_hw)
+        self.decode_cfg = decode_cfg
+        self.device = device
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str, *, device: str = "cpu",
+                        decode_cfg: DecodeConfig | None = None) -> "Predictor":
+        from kppaf_core.learning import checkpoint as ckpt
+        from kppaf_core.learning.model import OpenPoseNet
+
+        c = ckpt.load(path)
+        model = OpenPoseNet(c.config.model)
+        model.load_state_dict(c.state["model"])
+        objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(c.keypoint_sets, c.config.obj_ids)]
+        return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
+                   decode_cfg=decode_cfg or c.config.decode)
+
+    def preprocess(self, image_rgb: np.ndarray, input_hw: tuple[int, int] | None = None,
+                   ) -> tuple["torch.Tensor", np.ndarray]:  # noqa: F821
+        """``(H, W, 3) uint8`` -> input tensor ``(1, 3, Hi, Wi)`` and the image-to-input affine
+        (``input_hw``: default the predictor's)."""
+        import cv2
+        import torch
+
+        if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
+            raise ValueError(f"image should be (H, W, 3) uint8 RGB, got {image_rgb.shape} {image_rgb.dtype}")
+        hi, wi = input_hw or self.input_hw
+        A = letterbox(image_rgb.shape[:2], (hi, wi))
+        img = cv2.warpAffine(image_rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=(114, 114, 114))
+        x = torch.from_numpy(img).to(self.device).permute(2, 0, 1)[None].float() / 255.0  # (1, 3, Hi, Wi)
+        return x, A
+
+    def network(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+        """The last stage's maps for an image: ``heatmaps``, ``pafs`` (numpy), the affine, timings.
+
+        With several ``decode_cfg.scales`` the maps are the mean over the scales on the grid of
+        ``input_hw`` (the affine is ``input_hw``'s); ``preprocess`` and ``network`` sum over the scales."""
+        import torch
+
+        stride = self.decode_cfg.peaks.stride
+        A = letterbox(image_rgb.shape[:2], self.input_hw)
+        hm = pf = None
+        t_pre = t_net = 0.0
+        for scale in self.decode_cfg.scales:
+            hw = self.input_hw if scale == 1.0 else scaled_hw(self.input_hw, scale, stride)
+            t0 = time.perf_counter()
+            x, A_s = self.preprocess(image_rgb, hw)
+            t1 = time.perf_counter()
+            with torch.inference_mode():
+                heatmaps, pafs = self.model(x)
+                h = heatmaps[-1][0].float().cpu().numpy()  # (sum K + 1, Hm, Wm)
+                p = pafs[-1][0].float().cpu().numpy()  # (sum 2E, Hm, Wm)
+            if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid
+                both = resample_maps(np.concatenate([h, p]), A_s, A, self.input_hw, stride)
+                h, p = both[: len(h)], both[len(h) :]
+            hm, pf = (h, p) if hm is None else (hm + h, pf + p)
+            t_pre += t1 - t0
+            t_net += time.perf_counter() - t1
+        n = len(self.decode_cfg.scales)
+        if n > 1:
+            hm, pf = hm / n, pf / n
+        return hm, pf, A, {"preprocess": t_pre * 1e3, "network": t_net * 1e3}
+
+    def __call__(self, image_rgb: np.ndarray, K: np.ndarray) -> Prediction:
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ValueError(f"K should be (3, 3), got {K.shape}")
+        hm, pf, A, timings = self.network(image_rgb)
+        instances, t_dec = decode(hm, pf, self.objects, K, A_in_img=A, input_hw=self.input_hw,
+                                  cfg=self.decode_cfg)
+        timings.update(t_dec)
+        timings["total"] = sum(timings.values())
+        return Prediction(instances, timings)

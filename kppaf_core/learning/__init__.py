@@ -1,0 +1,1 @@
+"""Learning: training labels, the dataset, the network, the configs, checkpoints and the training loop."""

@@ -1,0 +1,101 @@
+"""Checkpoints: self-describing files that hold the weights, the optimiser state, the step, the full run
+config and the keypoint sets (with their hashes) the model was trained for.
+
+Written atomically (a temporary file beside the target, flushed, then renamed), so a run killed while
+saving leaves the previous checkpoint intact. Loaded with ``torch.load(..., weights_only=True)``: a
+checkpoint holds only tensors and plain types.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.atomic import atomic_open
+from kppaf_core.learning.config import DecodeConfig, RunConfig, from_dict, to_dict
+
+CHECKPOINT_NAME = "checkpoint.pt"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded checkpoint. ``state`` holds ``model``, and for resuming ``optimizer``, ``scheduler``,
+    ``scaler``; ``step``/``epoch`` count optimiser steps and finished epochs."""
+
+    path: Path
+    config: RunConfig
+    keypoint_sets: tuple[kps.KeypointSet, ...]
+    step: int
+    epoch: int
+    state: dict[str, Any]
+    metrics: dict[str, Any]
+
+
+def resolve(path: Path | str) -> Path:
+    """A run folder or a checkpoint file -> the checkpoint file."""
+    path = Path(path)
+    return path / CHECKPOINT_NAME if path.is_dir() else path
+
+
+def save(path: Path | str, *, config: RunConfig, keypoint_sets: list[kps.KeypointSet], step: int, epoch: int,
+         state: dict[str, Any], metrics: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically; returns its path."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sets = [kps.dumps(ks) for ks in keypoint_sets]
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "config": to_dict(config),
+        "keypoint_sets": sets,
+        "keypoint_set_sha256": [hashlib.sha256(s.encode()).hexdigest() for s in sets],
+        "step": int(step),
+        "epoch": int(epoch),
+        "state": state,
+        "metrics": metrics or {},
+    }
+    with atomic_open(path, "wb") as f:
+        torch.save(payload, f)
+    return path
+
+
+def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
+    """Read a checkpoint (a file, or a run folder holding ``checkpoint.pt``); clear errors name the file."""
+    import torch
+
+    path = resolve(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint here (expected a run folder or a .pt file)")
+    try:
+        raw = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:
+        raise ValueError(f"{path}: not a readable kppaf checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: not a kppaf checkpoint of format {FORMAT_VERSION}")
+    sets = []
+    for i, (text, digest) in enumerate(zip(raw["keypoint_sets"], raw["keypoint_set_sha256"])):
+        if hashlib.sha256(text.encode()).hexdigest() != digest:
+            raise ValueError(f"{path}: keypoint_sets[{i}] does not match its sha256: the checkpoint is corrupt")
+        sets.append(kps.loads(text, f"{path}:keypoint_sets[{i}]"))
+    return Checkpoint(path=path, config=from_dict(RunConfig, raw["config"]), keypoint_sets=tuple(sets),
+                      step=int(raw["step"]), epoch=int(raw["epoch"]), state=raw["state"],
+                      metrics=dict(raw.get("metrics", {})))
+
+
+def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None, weights: dict | None = None
+         ) -> Path:
+    """A copy of a checkpoint with the weights only (no optimiser or scheduler state): what a trained
+    model is shipped as. It predicts and evaluates like the original (with ``decode``: with that decoder,
+    stored as its config's ``decode``: input scales, peak threshold...); it cannot be resumed. ``weights``: a
+    state dict of the same network to store instead of ``src``'s (``train.average_checkpoints``)."""
+    import dataclasses
+
+    c = load(src)
+    config = c.config if decode is None else dataclasses.replace(c.config, decode=decode)
+    return save(dst, config=config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
+                state={"model": c.state["model"] if weights is None else weights}, metrics=c.metrics)

@@ -1,0 +1,237 @@
+"""Training samples from BOP frames: the image at the network's input resolution, augmented, with the
+heatmap and PAF labels of every instance of the trained object classes.
+
+Geometry: each frame is letterboxed into ``input_hw`` (aspect kept, centred), then, when augmenting, warped
+by a random similarity (scale, in-plane rotation, translation) about the input's centre. The same 2x3
+affine maps the projected keypoints, so keypoint identity is kept (no flips: a mirrored image would swap
+left and right keypoints). Symmetric objects are labelled from their canonical pose, chosen for the
+rotation the augmented image shows (the in-plane rotation is a rotation of the camera about its z axis).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from kppaf_core.learning.labels import LabelConfig, keypoint_visibility, project, render_labels_multi
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How frames become network inputs."""
+
+    input_hw: tuple[int, int] = (240, 320)
+    """Network input height and width in pixels (multiples of the stride)."""
+    augment: bool = True
+    """Random scale, rotation, translation and colour jitter on training frames."""
+    scale_range: tuple[float, float] = (0.8, 1.25)
+    """Random zoom factor range."""
+    rotate_deg: float = 25.0
+    """Largest random in-plane rotation, degrees."""
+    translate_frac: float = 0.1
+    """Largest random shift, as a fraction of the input size."""
+    brightness: float = 0.3
+    """Colour jitter: largest relative brightness change."""
+    contrast: float = 0.3
+    """Colour jitter: largest relative contrast change."""
+    saturation: float = 0.3
+    """Colour jitter: largest relative saturation change."""
+    min_visib_fract: float = 0.0
+    """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One trained object class: its keypoints, PAF edges and symmetries (all in the model frame, mm)."""
+
+    obj_id: int
+    xyz_mm: np.ndarray  # (K, 3)
+    edges: np.ndarray  # (E, 2)
+    symmetries_discrete: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))  # (N, 4, 4)
+    symmetries_continuous: tuple = ()
+
+    @classmethod
+    def from_keypoint_set(cls, ks: "KeypointSet", obj_id: int | None = None) -> "ObjectSpec":  # noqa: F821
+        from kppaf_core.objects.symmetry import continuous_from_bop
+
+        oid = obj_id if obj_id is not None else ks.object.obj_id
+        if oid is None:
+            raise ValueError(f"keypoint set {ks.object.name!r} has no object.obj_id: give the obj_id")
+        cont = continuous_from_bop([s.model_dump() for s in ks.symmetries_continuous])
+        return cls(obj_id=int(oid), xyz_mm=ks.xyz(), edges=ks.edge_array(),
+                   symmetries_discrete=ks.discrete_symmetries(), symmetries_continuous=tuple(cont))
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self.xyz_mm)
+
+    @property
+    def symmetric(self) -> bool:
+        return len(self.symmetries_discrete) > 0 or len(self.symmetries_continuous) > 0
+
+
+def letterbox(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> np.ndarray:
+    """The 2x3 affine that fits an image of ``image_hw`` into ``input_hw``, aspect kept, centred."""
+    h, w = image_hw
+    hi, wi = input_hw
+    s = min(hi / h, wi / w)
+    # Pixel centres map to pixel centres: x' + 0.5 = s (x + 0.5) + offset.
+    ox = (wi - s * w) / 2 + 0.5 * s - 0.5
+    oy = (hi - s * h) / 2 + 0.5 * s - 0.5
+    return np.array([[s, 0, ox], [0, s, oy]], dtype=np.float64)
+
+
+def compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The 2x3 affine ``A o B`` (B first)."""
+    A3 = np.vstack([A, [0, 0, 1]])
+    B3 = np.vstack([B, [0, 0, 1]])
+    return (A3 @ B3)[:2]
+
+
+def invert(A: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(np.vstack([A, [0, 0, 1]]))[:2]
+
+
+def apply_affine(A: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``(..., 2)`` points through a 2x3 affine."""
+    return uv @ A[:, :2].T + A[:, 2]
+
+
+def affine_K(A: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Intrinsics of the warped image for a scale-and-shift affine (no rotation), e.g. a letterbox."""
+    A3 = np.vstack([A, [0, 0, 1]])
+    return A3 @ K
+
+
+def random_similarity(rng: np.random.Generator, input_hw: tuple[int, int], cfg: DataConfig) -> tuple[np.ndarray, float]:
+    """A random similarity about the input's centre and its rotation angle (radians, image-plane)."""
+    hi, wi = input_hw
+    s = math.exp(rng.uniform(math.log(cfg.scale_range[0]), math.log(cfg.scale_range[1])))
+    a = math.radians(rng.uniform(-cfg.rotate_deg, cfg.rotate_deg))
+    tx, ty = rng.uniform(-cfg.translate_frac, cfg.translate_frac, size=2) * (wi, hi)
+    c, sn = math.cos(a) * s, math.sin(a) * s
+    cx, cy = (wi - 1) / 2, (hi - 1) / 2
+    # x' = s R (x - c) + c + t, with R rotating the image content by +a (x right, y down).
+    M = np.array([[c, -sn], [sn, c]])
+    off = np.array([cx, cy]) - M @ np.array([cx, cy]) + (tx, ty)
+    return np.hstack([M, off[:, None]]), a
+
+
+def colour_jitter(img: np.ndarray, rng: np.random.Generator, cfg: DataConfig) -> np.ndarray:
+    """Brightness, contrast and saturation jitter on ``(H, W, 3) float32`` in [0, 1]."""
+    b = 1 + rng.uniform(-cfg.brightness, cfg.brightness)
+    c = 1 + rng.uniform(-cfg.contrast, cfg.contrast)
+    s = 1 + rng.uniform(-cfg.saturation, cfg.saturation)
+    img = img * b
+    mean = img.mean()
+    img = (img - mean) * c + mean
+    grey = img.mean(axis=2, keepdims=True)
+    img = (img - grey) * s + grey
+    return np.clip(img, 0, 1)
+
+
+def frame_keypoints(frame: "Frame", spec: ObjectSpec, *, R_aug_cam: np.ndarray | None = None,  # noqa: F821
+                    min_visib_fract: float = 0.0) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Projected keypoints of every instance of ``spec`` in a frame, from the canonical poses.
+
+    Args:
+        R_aug_cam: ``(3, 3)`` rotation of the camera the augmented image corresponds to (about z); the
+            canonical pose of a symmetric object is chosen for the pose the network will see.
+
+    Returns:
+        ``uv_px (I, K, 2)`` in the frame's pixels, ``z_mm (I, K)``, and the instances' ``gt_id``.
+    """
+    from kppaf_core.objects.symmetry import canonical_pose
+
+    insts = [i for i in frame.instances if i.obj_id == spec.obj_id
+             and (i.visib_fract is None or i.visib_fract >= min_visib_fract)]
+    k = spec.num_keypoints
+    uv = np.zeros((len(insts), k, 2))
+    z = np.zeros((len(insts), k))
+    for n, inst in enumerate(insts):
+        R, t = inst.R_cam_obj, inst.t_cam_obj_mm
+        if spec.symmetric:
+            R_seen = R if R_aug_cam is None else R_aug_cam @ R
+            R_can, t_can = canonical_pose(R_seen, t, spec.symmetries_discrete, list(spec.symmetries_continuous))
+            # The symmetry S the rule chose, applied to the unaugmented ground truth.
+            S_R = R_seen.T @ R_can
+            S_t = R_seen.T @ (t_can - t)
+            R, t = R @ S_R, R @ S_t + t
+        uv[n], z[n] = project(spec.xyz_mm, R, t, frame.K)
+    return uv, z, [i.gt_id for i in insts]
+
+
+class PoseDataset:
+    """A map-style dataset (usable with ``torch.utils.data.DataLoader``) of training samples.
+
+    Each item is a dict: ``image (3, H, W) float32`` RGB in [0, 1], ``heatmaps (sum K + 1, H/8, W/8)``,
+    ``pafs (sum 2E, H/8, W/8)`` (numpy float32), and ``index``.
+    """
+
+    def __init__(self, frames: Sequence["Frame"], objects: Sequence[ObjectSpec], *,  # noqa: F821
+                 data: DataConfig = DataConfig(), labels: LabelConfig = LabelConfig(), train: bool = True,
+                 seed: int = 0):
+        hi, wi = data.input_hw
+        if hi % labels.stride or wi % labels.stride:
+            raise ValueError(f"input_hw {data.input_hw} must be multiples of the stride {labels.stride}")
+        if not objects:
+            raise ValueError("at least one object class is needed")
+        self.frames = list(frames)
+        self.objects = list(objects)
+        self.data = data
+        self.labels = labels
+        self.train = train
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Augmentations depend on (seed, epoch, index): a resumed run sees the same samples."""
+        self.epoch = epoch
+
+    def __getitem__(self, index: int) -> dict:
+        import cv2
+
+        frame = self.frames[index]
+        rgb = frame.load_rgb()
+        h, w = rgb.shape[:2]
+        hi, wi = self.data.input_hw
+        A = letterbox((h, w), (hi, wi))
+        R_aug = None
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        if self.train and self.data.augment:
+            S, angle = random_similarity(rng, (hi, wi), self.data)
+            A = compose(S, A)
+            # Image content rotated by +angle (x right, y down) = camera rotated about its z axis.
+            c, s = math.cos(angle), math.sin(angle)
+            R_aug = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        img = cv2.warpAffine(rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=(114, 114, 114))
+        img = img.astype(np.float32) / 255.0
+        if self.train and self.data.augment:
+            img = colour_jitter(img, rng, self.data)
+        per_class = []
+        depth = None
+        for spec in self.objects:
+            uv, z, gt_ids = frame_keypoints(frame, spec, R_aug_cam=R_aug, min_visib_fract=self.data.min_visib_fract)
+            visible = np.isfinite(uv).all(axis=-1) & (z > 0)
+            if self.labels.occluded == "drop" and len(gt_ids):
+                if depth is None and frame.depth_path is not None and frame.depth_scale is not None:
+                    depth = frame.load_depth_mm()
+                masks = None if depth is not None else [frame.load_mask_visib(g) for g in gt_ids]
+                visible &= keypoint_visibility(uv, z, (h, w), mask_visib=masks, depth_mm=depth,
+                                               tol_mm=self.labels.occlusion_tol_mm)
+            uv_in = apply_affine(A, np.nan_to_num(uv))
+            per_class.append((uv_in, visible, spec.edges))
+        heatmaps, pafs = render_labels_multi(per_class, image_hw=(hi, wi), cfg=self.labels)
+        return {
+            "image": np.ascontiguousarray(img.transpose(2, 0, 1)),  # (3, H, W)
+            "heatmaps": heatmaps,  # (sum K + 1, H/8, W/8)
+            "pafs": pafs,  # (sum 2E, H/8, W/8)
+            "index": index,
+        }

@@ -1,0 +1,407 @@
+"""Training: intermediate supervision at every stage, AdamW, warm-up + cosine schedule, mixed precision on
+CUDA, atomic checkpoints with exact resume, and DDP across processes (``torchrun``) on CPU (gloo) or GPU
+(nccl).
+
+Resuming continues at the step reached: the shuffling order and every augmentation are functions of
+(seed, epoch, index), and the sampler starts inside the epoch where the run stopped, so a resumed run
+sees the same samples as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from kppaf_core.learning import checkpoint as ckpt
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.learning.config import RunConfig, to_dict
+from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DistInfo:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def dist_info() -> DistInfo:
+    """Process rank and count from torchrun's environment (1 process without it)."""
+    return DistInfo(int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)),
+                    int(os.environ.get("LOCAL_RANK", 0)))
+
+
+class EpochSampler:
+    """Indices of one epoch for one rank: a permutation seeded by (seed, epoch), cut into global batches,
+    each split evenly over the ranks, starting at global batch ``start_batch`` (for resuming)."""
+
+    def __init__(self, n: int, batch_size: int, *, seed: int, epoch: int, rank: int, world_size: int,
+                 start_batch: int = 0):
+        self.n, self.batch_size, self.seed, self.epoch = n, batch_size, seed, epoch
+        self.rank, self.world_size, self.start_batch = rank, world_size, start_batch
+        if not 0 <= start_batch <= self.batches_per_epoch():
+            raise ValueError(f"start_batch {start_batch}: expected 0..{self.batches_per_epoch()} (batches an epoch)")
+
+    def batches_per_epoch(self) -> int:
+        return self.n // self.batch_size  # the last partial batch is dropped: every step has a full batch
+
+    def __iter__(self) -> Iterator[int]:
+        perm = np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
+        per_rank = self.batch_size // self.world_size
+        for b in range(self.start_batch, self.batches_per_epoch()):
+            batch = perm[b * self.batch_size : (b + 1) * self.batch_size]
+            yield from batch[self.rank * per_rank : (self.rank + 1) * per_rank].tolist()
+
+    def __len__(self) -> int:
+        return (self.batches_per_epoch() - self.start_batch) * (self.batch_size // self.world_size)
+
+
+def lr_at(step: int, total: int, cfg) -> float:
+    """Learning-rate factor: linear warm-up, then cosine to 5 % (or constant)."""
+    if cfg.warmup_steps > 0 and step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    if cfg.schedule == "constant" or total <= cfg.warmup_steps:
+        return 1.0
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps))
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def stage_loss(heatmaps: list, pafs: list, hm_gt, paf_gt, *, fg_weight: float = 1.0):
+    """Intermediate supervision: the sum over stages of the mean squared error of heatmaps and PAFs.
+
+    With ``fg_weight`` != 1, cells where any keypoint label (heatmaps) or any PAF label is non-zero weigh
+    ``fg_weight`` times the others.
+    """
+    if fg_weight == 1.0:
+        w_hm = w_paf = None
+    else:
+        w_hm = 1 + (fg_weight - 1) * (hm_gt[:, :-1].amax(dim=1, keepdim=True) > 0.01).float()  # (B, 1, Hm, Wm)
+        w_paf = 1 + (fg_weight - 1) * (paf_gt.abs().amax(dim=1, keepdim=True) > 0).float()  # (B, 1, Hm, Wm)
+    total = 0.0
+    for hm, pf in zip(heatmaps, pafs):
+        e_hm = (hm.float() - hm_gt) ** 2
+        e_paf = (pf.float() - paf_gt) ** 2
+        if w_hm is not None:
+            e_hm, e_paf = e_hm * w_hm, e_paf * w_paf
+        total = total + e_hm.mean() + e_paf.mean()
+    return total
+
+
+def weights_digest(model) -> str:
+    """SHA-256 of all parameters and buffers, in state-dict order (equal digests = identical weights)."""
+    h = hashlib.sha256()
+    for name, tensor in model.state_dict().items():
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _collate(items: list[dict]) -> dict:
+    import torch
+
+    return {
+        "image": torch.from_numpy(np.stack([i["image"] for i in items])),  # (B, 3, H, W)
+        "heatmaps": torch.from_numpy(np.stack([i["heatmaps"] for i in items])),  # (B, K+1, Hm, Wm)
+        "pafs": torch.from_numpy(np.stack([i["pafs"] for i in items])),  # (B, 2E, Hm, Wm)
+    }
+
+
+def object_specs(sets: Sequence[kps.KeypointSet], obj_ids: Sequence[int]) -> list[ObjectSpec]:
+    if len(sets) != len(obj_ids):
+        raise ValueError(f"give one keypoint set per object: {len(sets)} sets for {len(obj_ids)} obj_ids")
+    return [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(sets, obj_ids)]
+
+
+def check_keypoints_on_models(dataset, sets: Sequence[kps.KeypointSet], obj_ids: Sequence[int],
+                              tol_mm: float = 2.0) -> None:
+    """Refuse keypoints that are not on the dataset's model surface: the usual cause is a keypoint set
+    made on a mesh in another frame (the original YCB-Video models vs BOP's ycbv) or in other units."""
+    from kppaf_core.objects.mesh import load_mesh, surface_distance
+
+    for ks, oid in zip(sets, obj_ids):
+        try:
+            path = dataset.model_path(oid)
+        except Exception:  # a dataset without models: nothing to check against
+            continue
+        if not Path(path).is_file():
+            continue
+        dist = surface_distance(load_mesh(path, "mm").mesh, ks.xyz())
+        if dist.max() > tol_mm:
+            worst = int(np.argmax(dist))
+            raise ValueError(
+                f"keypoint set {ks.object.name!r}: keypoints[{worst}] is {dist[worst]:.1f} mm from the surface of "
+                f"{path} (obj_id {oid}); the set was made on a mesh in another frame or unit. Make it on the "
+                f"dataset's model (kppaf fps {path} --out ...)")
+
+
+def training_frames(dataset, cfg: RunConfig) -> list:
+    """The frames of ``cfg.train_split`` that show one of the run's objects."""
+    return [f for f in dataset.frames(cfg.train_split) if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+
+
+def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | None = None, bn_frames: int = 256,
+                        seed: int = 0) -> dict:
+    """The mean of the weights of several checkpoints of one network (a "model soup", as in SWA), with the
+    batch-norm statistics computed again on ``bn_frames`` augmented training frames (the mean of the runs'
+    statistics does not describe the averaged network). Runs that share a start, e.g. one run extended in two
+    ways, average well; unrelated runs do not.
+
+    Args:
+        paths: run folders or checkpoint files, all of the same network and objects.
+        dataset: the training set (default: the last checkpoint's ``dataset``, relative to the current folder).
+        bn_frames: training frames (of its ``train_split``) for the batch-norm statistics.
+        seed: which frames, and their augmentation.
+
+    Returns:
+        The averaged ``state_dict``.
+
+    Raises:
+        ValueError: fewer than two checkpoints, another network or other objects than the last one's (names
+            the file), or the training set is not there.
+    """
+    import torch
+
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.learning.model import OpenPoseNet
+
+    if len(paths) < 2:
+        raise ValueError(f"averaging needs two or more checkpoints, got {len(paths)}")
+    cs = [ckpt.load(p) for p in paths]
+    base = cs[-1]
+
+    def objects_of(c) -> tuple:
+        return tuple(c.config.obj_ids), [ks.object.name for ks in c.keypoint_sets]
+
+    for p, c in zip(paths, cs):
+        if to_dict(c.config)["model"] != to_dict(base.config)["model"] or objects_of(c) != objects_of(base):
+            raise ValueError(f"{p}: another network or other objects than {paths[-1]}: only checkpoints of one "
+                             "network average")
+    state = {}
+    for k, v in base.state["model"].items():
+        state[k] = (torch.stack([c.state["model"][k].float() for c in cs]).mean(0).to(v.dtype)
+                    if v.is_floating_point() else v.clone())
+    model = OpenPoseNet(base.config.model)
+    model.load_state_dict(state)
+    if not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules()):
+        return model.state_dict()
+    root = Path(dataset if dataset is not None else base.config.dataset)
+    if not root.is_dir():
+        raise ValueError(f"{root}: the training set of {paths[-1]} is not there (paths are relative to the current "
+                         "folder); give --dataset")
+    cfg = base.config
+    frames = training_frames(BopDataset(root), cfg)
+    if not frames:
+        raise ValueError(f"{root} split {cfg.train_split!r}: no frame shows obj_ids {list(cfg.obj_ids)}")
+    data = PoseDataset(frames, object_specs(base.keypoint_sets, cfg.obj_ids), data=cfg.data, labels=cfg.labels,
+                       train=True, seed=seed)
+    idx = np.random.default_rng(seed).permutation(len(frames))[:bn_frames]
+    batches = (_collate([data[int(j)] for j in idx[i : i + 8]])["image"] for i in range(0, len(idx), 8))
+    with torch.no_grad():
+        torch.optim.swa_utils.update_bn(batches, model)
+    return model.state_dict()
+
+
+def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Path, *, device: str = "cpu",
+          resume: bool = False, progress: bool = False) -> dict:
+    """Train a model; returns the final metrics. ``out_dir`` receives ``checkpoint.pt``, ``config.json``,
+    ``log.jsonl``, and per rank ``rank<r>.json`` (samples per step, final weights digest)."""
+    import torch
+    import torch.distributed as tdist
+    from torch.utils.data import DataLoader
+
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.learning.model import OpenPoseNet
+
+    di = dist_info()
+    tc = cfg.train
+    if tc.batch_size % di.world_size:
+        raise ValueError(f"batch_size {tc.batch_size} must be divisible by the {di.world_size} processes")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("--device cuda asked for, but torch sees no CUDA device")
+    if di.world_size > 1:
+        if device.startswith("cuda"):
+            device = f"cuda:{di.local_rank}"
+            torch.cuda.set_device(di.local_rank)
+        tdist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        return _train(cfg, list(keypoint_sets), out_dir, device, resume, progress, di, BopDataset, OpenPoseNet,
+                      DataLoader)
+    finally:
+        if di.world_size > 1 and tdist.is_initialized():
+            tdist.destroy_process_group()
+
+
+def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPoseNet, DataLoader):
+    import torch
+    import torch.distributed as tdist
+    from torch.nn.parallel import DistributedDataParallel
+
+    tc = cfg.train
+    objects = object_specs(sets, cfg.obj_ids)
+    for spec in objects:
+        if spec.num_keypoints != cfg.model.num_keypoints or len(spec.edges) != cfg.model.num_edges:
+            raise ValueError(
+                f"obj_id {spec.obj_id}: its keypoint set has {spec.num_keypoints} keypoints and {len(spec.edges)} "
+                f"edges but the model is configured for {cfg.model.num_keypoints} and {cfg.model.num_edges}")
+    if cfg.model.num_classes != len(objects):
+        raise ValueError(f"model.num_classes {cfg.model.num_classes} != {len(objects)} objects")
+    ds = BopDataset(cfg.dataset)
+    check_keypoints_on_models(ds, sets, cfg.obj_ids)
+    frames = training_frames(ds, cfg)
+    if tc.max_train_frames is not None:
+        frames = frames[: tc.max_train_frames]
+    if len(frames) < tc.batch_size:
+        raise ValueError(f"{cfg.dataset} split {cfg.train_split!r}: {len(frames)} frames show obj_ids "
+                         f"{list(cfg.obj_ids)}, fewer than one batch of {tc.batch_size}")
+    train_set = PoseDataset(frames, objects, data=cfg.data, labels=cfg.labels, train=True, seed=tc.seed)
+
+    torch.manual_seed(tc.seed)
+    model = OpenPoseNet(cfg.model).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    steps_per_epoch = len(frames) // tc.batch_size
+    total_steps = tc.max_steps if tc.max_steps is not None else tc.epochs * steps_per_epoch
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, total_steps, tc))
+    use_amp = tc.amp and device.startswith("cuda")
+    step, epoch, metrics = 0, 0, {}
+    epoch_start = 0  # the step at which the current epoch began
+    path = out_dir / ckpt.CHECKPOINT_NAME
+    if resume:
+        c = ckpt.load(path, map_location="cpu")
+        saved, asked = to_dict(c.config), to_dict(cfg)
+        saved["train"].pop("max_steps"), asked["train"].pop("max_steps")  # a run may be extended
+        if saved != asked:
+            raise ValueError(f"{path}: --resume with another config than the run's; use a new --out")
+        model.load_state_dict(c.state["model"])
+        opt.load_state_dict(c.state["optimizer"])
+        sched.load_state_dict(c.state["scheduler"])
+        step, epoch, metrics = c.step, c.epoch, c.metrics
+        # The step at which the checkpoint's epoch began (older checkpoints: epochs of today's length).
+        epoch_start = int(c.state.get("epoch_start_step", epoch * steps_per_epoch))
+        if not 0 <= step - epoch_start <= steps_per_epoch:
+            log.warning("%s: the training split has %d frames now (%d steps an epoch), not what epoch %d began "
+                        "with: epoch %d starts again at its first batch", path, len(frames), steps_per_epoch,
+                        epoch, epoch)
+            epoch_start = step
+        log.info("resumed %s at step %d (epoch %d)", path, step, epoch)
+    elif path.exists():
+        raise ValueError(f"{path} exists: pass --resume to continue that run, or choose another --out")
+    if di.is_main:
+        (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
+    net = DistributedDataParallel(model) if di.world_size > 1 else model
+
+    def save(metrics_now: dict) -> None:
+        if di.is_main:
+            ckpt.save(path, config=cfg, keypoint_sets=sets, step=step, epoch=epoch, metrics=metrics_now,
+                      state={"model": model.state_dict(), "optimizer": opt.state_dict(),
+                             "scheduler": sched.state_dict(), "epoch_start_step": epoch_start})
+
+    bar = None
+    if progress and di.is_main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_steps, initial=step, unit="step", dynamic_ncols=True)
+    samples_per_step = tc.batch_size // di.world_size
+    log_file = out_dir / "log.jsonl"
+    while step < total_steps:
+        start_batch = step - epoch_start
+        if start_batch >= steps_per_epoch:
+            epoch, epoch_start = epoch + 1, step
+            continue
+        train_set.set_epoch(epoch)
+        sampler = EpochSampler(len(frames), tc.batch_size, seed=tc.seed, epoch=epoch, rank=di.rank,
+                               world_size=di.world_size, start_batch=start_batch)
+        loader = DataLoader(train_set, batch_size=samples_per_step, sampler=sampler, num_workers=tc.num_workers,
+                            collate_fn=_collate, drop_last=True, persistent_workers=False)
+        net.train()
+        t_last, seen, epoch_done = time.perf_counter(), 0, False
+        for batch in loader:
+            x = batch["image"].to(device, non_blocking=True)
+            hm_gt = batch["heatmaps"].to(device, non_blocking=True)
+            paf_gt = batch["pafs"].to(device, non_blocking=True)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
+                heatmaps, pafs = net(x)
+            loss = stage_loss(heatmaps, pafs, hm_gt, paf_gt, fg_weight=tc.fg_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            seen += x.shape[0] * di.world_size
+            loss_value = float(loss.detach())
+            if bar is not None:
+                dt = time.perf_counter() - t_last
+                bar.set_postfix(epoch=epoch, loss=f"{loss_value:.4g}", img_s=f"{seen / max(dt, 1e-9):.1f}")
+                bar.update(1)
+            if di.is_main:
+                with open(log_file, "a") as f:
+                    f.write(json.dumps({"step": step, "epoch": epoch, "loss": loss_value,
+                                        "lr": sched.get_last_lr()[0]}) + "\n")
+            if step % tc.checkpoint_every == 0 and step < total_steps:
+                save(metrics)
+            if step >= total_steps:
+                break
+        else:
+            epoch, epoch_start, epoch_done = epoch + 1, step, True
+        metrics = dict(metrics)
+        metrics["loss"] = loss_value
+        if di.is_main and tc.val_frames > 0 and cfg.val_split and (step >= total_steps or epoch_done):
+            metrics["val"] = validate(model, objects, ds, cfg, device)
+            log.info("step %d: validation %s", step, metrics["val"])
+            with open(log_file, "a") as f:
+                f.write(json.dumps({"step": step, "epoch": epoch, "val": metrics["val"]}) + "\n")
+            if bar is not None:
+                bar.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
+        save(metrics)
+        if di.world_size > 1:
+            tdist.barrier()
+    if bar is not None:
+        bar.close()
+    if di.world_size > 1:
+        # Parameters are identical on every rank (DDP averages gradients); batch-norm running statistics are
+        # each rank's own: take rank 0's, which the checkpoint holds.
+        for buf in model.buffers():
+            tdist.broadcast(buf, 0)
+    rank_info = {"rank": di.rank, "world_size": di.world_size, "samples_per_step": samples_per_step,
+                 "effective_batch": samples_per_step * di.world_size, "step": step,
+                 "weights_sha256": weights_digest(model)}
+    (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2) + "\n")
+    return metrics
+
+
+def validate(model, objects: Sequence[ObjectSpec], dataset, cfg: RunConfig, device: str) -> dict[str, float]:
+    """ADD(-S) and 2D-projection AuC of the current model on the first ``val_frames`` frames of the
+    validation split."""
+    from kppaf_core.evaluation.evaluate import evaluate_frames
+    from kppaf_core.inference.predict import Predictor
+
+    frames = []
+    for f in dataset.frames(cfg.val_split):
+        if any(i.obj_id in cfg.obj_ids for i in f.instances):
+            frames.append(f)
+        if len(frames) >= cfg.train.val_frames:
+            break
+    if not frames:
+        return {}
+    predictor = Predictor(model, objects, input_hw=cfg.data.input_hw, decode_cfg=cfg.decode, device=device)
+    try:
+        result = evaluate_frames(predictor, frames, dataset)
+    finally:
+        model.train()
+    return result.summary()

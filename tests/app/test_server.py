@@ -1,0 +1,236 @@
+"""The authoring server in-process (a real viser server on port 0, no browser) and ``kppaf author``."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.objects.mesh import MeshError, surface_distance
+
+from kppaf_app.server import AuthorApp, start
+
+REPO = Path(__file__).resolve().parents[2]
+CAN = REPO / "keypoint_sets" / "meshes" / "can" / "can.obj"
+
+
+@pytest.fixture
+def app(tmp_path):
+    app = start(CAN, keypoints=tmp_path / "can.json", port=0)
+    yield app
+    app.stop()
+
+
+def eye(app: AuthorApp) -> np.ndarray:
+    return np.asarray(app.server.initial_camera.position, dtype=np.float64)
+
+
+def click_at(app: AuthorApp, target_obj: np.ndarray) -> str:
+    """Click from the initial camera towards an object-frame point."""
+    T = app.T_world_obj()
+    target = T[:3, :3] @ target_obj + T[:3, 3]
+    return app.handle_click(eye(app), target - eye(app))
+
+
+def world_hit(app: AuthorApp, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """An independent reference: the mesh moved into the world, cast with trimesh's own intersector."""
+    mesh = app.loaded.mesh
+    T = app.T_world_obj()
+    world = trimesh.Trimesh(mesh.vertices @ T[:3, :3].T + T[:3, 3], mesh.faces, process=False)
+    loc, _, _ = trimesh.ray.ray_triangle.RayMeshIntersector(world).intersects_location(
+        origin[None], direction[None], multiple_hits=False)
+    return np.linalg.inv(T) @ np.append(loc[0], 1.0)
+
+
+def test_start_serves_the_page_on_a_free_port(app):
+    assert app.url == f"http://127.0.0.1:{app.port}/" and app.port > 0
+    with urllib.request.urlopen(app.url, timeout=10) as r:
+        assert r.status == 200
+    # Centred: the bounding-box centre sits at the world origin.
+    T = app.T_world_obj()
+    np.testing.assert_allclose(T[:3, :3] @ app.mesh.centre_mm + T[:3, 3], 0.0, atol=1e-9)
+
+
+def test_a_click_adds_a_keypoint_on_the_surface_and_draws_it(app):
+    msg = app.handle_click(eye(app), -eye(app))  # through the centre of the view
+    assert msg.startswith("added kp0")
+    (kp,) = app.state.doc.keypoints
+    assert surface_distance(app.loaded.mesh, np.array([kp.xyz]))[0] < 1e-6
+    np.testing.assert_allclose(kp.xyz, world_hit(app, eye(app), -eye(app))[:3], atol=1e-6)
+    sphere = app._drawn[kp.uid]["sphere"]
+    np.testing.assert_allclose(sphere.position, kp.xyz)
+    assert app.state.selected == kp.uid
+    assert "kp0" in app.gui_table.content and f"{kp.xyz[0]:.2f}" in app.gui_table.content
+    # Missing the object changes nothing.
+    assert app.handle_click(eye(app), eye(app)) == "missed the object"
+    assert len(app.state.doc.keypoints) == 1
+
+
+@pytest.mark.parametrize("up", ["+x", "-y"])
+def test_picking_accounts_for_the_scene_transform(app, up):
+    app._set_up_axis(up)
+    ray = -eye(app) + np.array([0.05, -0.05, 0.1]) * app.diameter
+    app.handle_click(eye(app), ray)
+    (kp,) = app.state.doc.keypoints
+    np.testing.assert_allclose(kp.xyz, world_hit(app, eye(app), ray)[:3], atol=1e-6)
+
+
+def test_clicking_a_keypoint_selects_it_and_the_modes_move_and_connect(app):
+    top = app.mesh.centre_mm + [0, 0, 40.0]
+    click_at(app, app.mesh.centre_mm)
+    click_at(app, top)
+    a, b = [k.uid for k in app.state.doc.keypoints]
+    assert click_at(app, np.array(app.state.doc.keypoint(a).xyz)) == "selected kp0"
+    assert len(app.state.doc.keypoints) == 2 and app.state.selected == a
+    app.gui_mode.value = "move selected here"
+    before = app.state.doc.keypoint(a).xyz
+    assert click_at(app, app.mesh.centre_mm - [0, 0, 40.0]).startswith("moved kp0")
+    assert app.state.doc.keypoint(a).xyz != before
+    app.gui_mode.value = "pick edge ends"
+    click_at(app, np.array(app.state.doc.keypoint(a).xyz))
+    assert click_at(app, np.array(app.state.doc.keypoint(b).xyz)) == "edge kp0-kp1 added"
+    assert app.state.doc.edges == ((a, b),) and app._drawn_edges is not None
+    app.gui_mode.value = "select / drag"
+    assert click_at(app, app.mesh.centre_mm + [0, 0, 10.0]) == "selection cleared"
+
+
+def test_gui_actions_report_errors_instead_of_raising(app):
+    event = SimpleNamespace(client=None, target=None)
+    app._action(app._delete)(event)
+    assert "select a keypoint first" in app.messages[-1]
+    app._action(app._default_edges)(event)
+    assert "at least 2 keypoints" in app.messages[-1]
+    app.gui_fps_k.value = 8
+    app._action(lambda: app._fps(replace=True))(event)
+    assert len(app.state.doc.keypoints) == 8 and "8 FPS keypoints" in app.messages[-1]
+    app._action(app._default_edges)(event)
+    assert "12 edges" in app.messages[-1] and "no problems" in app.gui_problems.content
+    app.state.select(app.state.doc.keypoints[2].uid)
+    app.gui_name.value = "kp5"
+    app._action(app._rename)(event)
+    assert "already exists" in app.messages[-1]
+    app._action(lambda: app._reorder(-1))(event)
+    assert app.state.doc.names()[1] == "kp2"
+    app.gui_sym_axis.value = "0 0"
+    app._action(lambda: app._add_symmetry(discrete=True))(event)
+    assert "axis: expected 3 numbers" in app.messages[-1]
+    app.gui_sym_axis.value = "0 0 1"
+    app.gui_sym_n.value = 4
+    app._action(lambda: app._add_symmetry(discrete=True))(event)
+    assert "4-fold" in app.messages[-1] and "symmetries[0]" in app.gui_problems.content
+    assert app._drawn_ghosts[1] is not None  # ghost copies drawn
+    app._action(app._quality)(event)
+    assert "Views with >= 4 visible keypoints" in app.gui_quality.content
+    app._action(lambda: app._preview(rerender=True))(event)
+    assert app.messages[-1] == "preview rendered" and "stride 8" in app.gui_preview_info.content
+    app.gui_path.value = ""
+    app._action(app._save)(event)
+    assert "give the file" in app.messages[-1]
+
+
+def test_edits_from_many_threads_leave_scene_and_state_in_agreement(app):
+    rng = np.random.default_rng(0)
+    dirs = -eye(app) + rng.normal(size=(60, 3)) * 0.1 * app.diameter
+
+    def tab(chunk):
+        for d in chunk:
+            app.handle_click(eye(app), d)
+            if rng.random() < 0.3:
+                app.state.undo()
+
+    threads = [threading.Thread(target=tab, args=(dirs[i::3],)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    app.sync()
+    doc = app.state.doc
+    assert set(app._drawn) == {k.uid for k in doc.keypoints}
+    for k in doc.keypoints:
+        np.testing.assert_allclose(app._drawn[k.uid]["sphere"].position, k.xyz)
+    assert len(set(doc.names())) == len(doc.keypoints)
+
+
+def test_autosave_creates_the_file_and_a_restart_resumes_it(tmp_path):
+    path = tmp_path / "sub" / "new.json"
+    app = start(CAN, keypoints=path, port=0)
+    try:
+        assert path.exists()  # created at once, before any edit
+        app.handle_click(eye(app), -eye(app))
+        t0 = time.monotonic()
+        while len(json.loads(path.read_text())["keypoints"]) != 1:
+            assert time.monotonic() - t0 < 1.0, "the click did not reach the file within a second"
+            time.sleep(0.02)
+    finally:
+        app.stop()
+    again = start(CAN, keypoints=path, port=0)
+    try:
+        assert len(again.state.doc.keypoints) == 1
+        assert not again.state.undo()  # the session starts at the file, not before it
+        assert any("incomplete" in m for m in again.messages)
+    finally:
+        again.stop()
+
+
+def test_bad_input_is_refused_naming_the_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"schema_version": 1, "keypoints": [{"name": "a", "xyz": [1, 2]}]}')
+    with pytest.raises(kps.KeypointSetError, match=r"(?s)bad\.json.*keypoints\[0\]\.xyz"):
+        start(CAN, keypoints=bad, port=0)
+    with pytest.raises(MeshError, match="missing.obj: file not found"):
+        start(tmp_path / "missing.obj", port=0)
+
+
+def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
+    out = tmp_path / "can.json"
+    proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "author", str(CAN), "--port", "0",
+                             "--keypoints", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        url = None
+        for line in proc.stdout:
+            if line.startswith("kppaf author:"):
+                url = line.split(" on ")[1].split()[0]
+                break
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200
+        proc.send_signal(signal.SIGTERM)
+        rest = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, rest
+    assert f"keypoints saved in {out}" in rest
+    assert json.loads(out.read_text())["object"]["name"] == "can"
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_benchmark_mesh_has_100k_faces_with_or_without_shared(monkeypatch, tmp_path, shared):
+    from kppaf_app import bench
+
+    if not shared:
+        monkeypatch.setattr(bench, "SHARED_CAN", tmp_path / "absent.obj")
+    mesh = bench.mesh_100k()
+    assert abs(len(mesh.faces) - 100_000) <= 2
+
+
+def test_click_benchmark_meets_its_target():
+    from kppaf_core.cli.bench_app import bench_click
+
+    entry = bench_click(quick=True)
+    assert entry.name.startswith("click_to_keypoint_100k") and entry.unit == "ms"
+    assert entry.meets_target(), f"{entry.value:.1f} ms per click (target {entry.target} ms)"
+    assert entry.ratio > 1, "Embree should beat trimesh's pure-numpy intersector"

@@ -1,0 +1,188 @@
+"""The `kppaf` command as a user runs it, and the README's commands themselves."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO, ycb_mesh
+from dataset_factory import cube_corners_set
+
+from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.cli.main import COMMANDS
+
+
+def kppaf(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "kppaf_core.cli", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def readme_blocks() -> list[str]:
+    return re.findall(r"```bash\n(.*?)```", (REPO / "README.md").read_text(), flags=re.S)
+
+
+@pytest.mark.parametrize("command", sorted([*COMMANDS, "train"]))
+def test_every_subcommand_has_help(command):
+    result = kppaf(command, "--help")
+    assert result.returncode == 0, result.stderr
+    assert f"usage: kppaf {command}" in result.stdout
+
+
+def test_top_level_help_lists_the_subcommands():
+    result = kppaf("--help")
+    assert result.returncode == 0
+    for command in ("fps", "validate", "export", "symmetries", "dataset"):
+        assert command in result.stdout
+
+
+def test_readme_main_job_runs(tmp_path):
+    """The first README command's kppaf step, run as written (the install steps are what CI does): the demo
+    renders its test set, evaluates the shipped models and serves the results until stopped."""
+    setup = readme_blocks()[0].strip()
+    steps = [s.strip() for s in setup.split("&&")]
+    assert steps[0].startswith("python3 -m venv .venv") and "torch==2.13.0" in steps[1]
+    (tmp_path / ".venv").symlink_to(Path(sys.prefix))
+    kppaf_steps = [s for s in steps if s.startswith(".venv/bin/kppaf ")]
+    assert kppaf_steps == [".venv/bin/kppaf demo"]
+    # --port 0: any free port, so that the test cannot collide with a user's server.
+    proc = subprocess.Popen(["bash", "-c", f"exec {kppaf_steps[0]} --port 0"], cwd=tmp_path, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "serving" in line:
+                break
+        out = "".join(lines)
+        assert "| demo_box |" in out and "serving" in out, out
+        url = re.search(r"(http://127\.0\.0\.1:\d+/)", lines[-1]).group(1)
+        import urllib.request
+
+        assert "kppaf demo" in urllib.request.urlopen(url, timeout=30).read().decode()
+        assert (tmp_path / "kppaf-demo" / "results.md").is_file()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_readme_test_command_is_what_ci_runs():
+    test_command = readme_blocks()[1].strip()
+    assert test_command in (REPO / ".ci" / "run").read_text()
+
+
+def test_fps_then_validate_on_the_real_sugar_box(tmp_path):
+    mesh = ycb_mesh("004_sugar_box")
+    out = tmp_path / "sugar_box.json"
+    result = kppaf("fps", mesh, "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "metres" in result.stdout
+    ks = kps.load(out)
+    assert len(ks.keypoints) == 8 and len(ks.edges) == 12 and ks.mesh.units == "m"
+    assert (out.parent / ks.mesh.file).resolve() == mesh.resolve()
+    result = kppaf("validate", out, "--mesh", mesh)
+    assert result.returncode == 0, result.stdout
+    assert "OK" in result.stdout and "within 1 mm" in result.stdout
+    # A second run keeps the first file as a backup.
+    assert kppaf("fps", mesh, "--out", out, "--seed", "1").returncode == 0
+    assert kps.load(kps.backup_path(out)).provenance.seed == 0
+    assert kps.load(out).provenance.seed == 1
+
+
+def test_validate_refuses_a_broken_file_with_its_json_path(tmp_path):
+    data = cube_corners_set()
+    data["edges"][3] = [3, 9]
+    data["keypoints"][1]["xyz"] = "here"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    result = kppaf("validate", bad)
+    assert result.returncode == 1
+    assert "edges[3][1]: keypoint index 9 out of range (8 keypoints)" in result.stdout
+    assert "keypoints[1].xyz" in result.stdout
+    assert str(bad) in result.stdout
+
+
+def test_validate_against_a_mesh_finds_off_surface_points_and_a_changed_mesh(tmp_path):
+    import trimesh
+
+    mesh_path = tmp_path / "cube.ply"
+    trimesh.creation.box(extents=(100.0, 100.0, 100.0)).export(mesh_path)
+    data = cube_corners_set()
+    data["mesh"]["sha256"] = "0" * 64
+    data["keypoints"][2]["xyz"] = [0, 0, 0]  # the cube's centre: 50 mm inside
+    path = tmp_path / "cube.json"
+    path.write_text(json.dumps(data))
+    result = kppaf("validate", path, "--mesh", mesh_path)
+    assert result.returncode == 1
+    assert "keypoints[2].xyz: 50 mm from the surface" in result.stdout
+    assert "mesh.sha256" in result.stdout
+
+
+def test_errors_are_clear_and_exit_2(tmp_path):
+    result = kppaf("fps", tmp_path / "missing.obj", "--out", tmp_path / "x.json")
+    assert result.returncode == 2
+    assert "missing.obj: file not found" in result.stderr
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_export_from_the_command_line(tmp_path):
+    mesh = REPO / "keypoint_sets" / "meshes" / "box" / "box.obj"
+    out = tmp_path / "box.json"
+    assert kppaf("fps", mesh, "--out", out, "--obj-id", "1").returncode == 0
+    result = kppaf("export", out, "--format", "coco")
+    assert result.returncode == 0 and json.loads(result.stdout)["skeleton"]
+    assert kppaf("export", out, "--format", "bop", "--out", tmp_path / "models_info.json").returncode == 0
+    assert "diameter" in json.loads((tmp_path / "models_info.json").read_text())["1"]
+    assert kppaf("export", out, "--format", "pvnet", "--out", tmp_path / "pvnet").returncode == 0
+    assert (tmp_path / "pvnet" / "fps.txt").read_text().count("\n") == 8
+
+
+def test_schema_check_passes_on_the_shipped_schema():
+    result = kppaf("schema", "--check")
+    assert result.returncode == 0, result.stdout
+
+
+def test_dataset_summary_of_bop_and_ycbv(tmp_path):
+    from dataset_factory import write_tiny_bop, write_tiny_ycbv
+
+    write_tiny_bop(tmp_path / "bop")
+    result = kppaf("dataset", tmp_path / "bop")
+    assert result.returncode == 0, result.stderr
+    assert "test" in result.stdout and "scenes" in result.stdout
+    write_tiny_ycbv(tmp_path / "ycbv")
+    result = kppaf("dataset", tmp_path / "ycbv")
+    assert result.returncode == 0, result.stderr
+    assert "origin" in result.stdout  # the model-frame warning
+    broken = next((tmp_path / "bop" / "test").glob("*/scene_gt.json"))
+    broken.write_text("{ not json")
+    result = kppaf("dataset", tmp_path / "bop")
+    assert result.returncode == 2 and str(broken) in result.stderr
+    result = kppaf("dataset", tmp_path / "nowhere")
+    assert result.returncode == 2 and "nowhere: not a folder" in result.stderr
+
+
+def test_symmetries_suggests_and_applies(tmp_path):
+    box = REPO / "keypoint_sets" / "meshes" / "box" / "box.obj"
+    result = kppaf("symmetries", box)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.count("2-fold") == 3 and "continuous" not in result.stdout.split("as in BOP")[0]
+    assert "texture is NOT considered" in result.stdout
+    bop = json.loads(result.stdout.strip().splitlines()[-1])
+    assert len(bop["symmetries_discrete"]) == 3
+    # Applying them writes a valid set and keeps the previous one.
+    target = tmp_path / "box.json"
+    target.write_text((REPO / "keypoint_sets" / "box.json").read_text())
+    result = kppaf("symmetries", box, "--apply", target)
+    assert result.returncode == 0, result.stderr
+    assert len(kps.load(target).symmetries_discrete) == 3
+    assert kps.load(kps.backup_path(target)).symmetries_discrete == []
+
+
+def test_symmetries_of_the_real_can_is_continuous():
+    result = kppaf("symmetries", ycb_mesh("002_master_chef_can"))
+    assert result.returncode == 0, result.stderr
+    assert "continuous axis [+0.0000 +0.0000 +1.0000]" in result.stdout

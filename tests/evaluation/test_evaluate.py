@@ -1,0 +1,161 @@
+"""Scoring predictions against ground truth: matching, the paper's AuC table, the report files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kppaf_core.data.bop import BopDataset, read_results_csv
+from kppaf_core.evaluation.evaluate import EvalResult, format_table, object_models, score_frame, write_report
+from kppaf_core.inference.predict import PredictedInstance
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from dataset_factory import write_tiny_bop
+
+    root = tmp_path_factory.mktemp("eval") / "bop"
+    write_tiny_bop(root, splits={"test": (1, 2)})
+    ds = BopDataset(root)
+    return ds, list(ds.frames("test"))
+
+
+def as_estimate(gt, dt=(0.0, 0.0, 0.0), score=1.0):
+    return PredictedInstance(gt.obj_id, np.zeros((8, 2)), np.ones(8), score, gt.R_cam_obj,
+                             gt.t_cam_obj_mm + np.asarray(dt), np.ones(8, bool), 0.5)
+
+
+def evaluate(ds, frames, make):
+    models = object_models(ds, [1, 2])
+    result = EvalResult(models=models)
+    for f in frames:
+        scores, rows = score_frame(f, make(f), models, time_s=0.1)
+        result.scores.extend(scores)
+        result.estimates.extend(rows)
+        result.image_widths.append(640)
+    return result
+
+
+def test_perfect_estimates_score_100(tiny):
+    ds, frames = tiny
+    table = evaluate(ds, frames, lambda f: [as_estimate(g) for g in f.instances]).table()
+    for key in ("1", "2", "mean"):
+        assert table[key]["ADD"] == pytest.approx(100) and table[key]["2D"] == pytest.approx(100)
+        assert table[key]["MSSD"] == pytest.approx(1) and table[key]["MSPD"] == pytest.approx(1)
+
+
+def test_a_shift_scores_as_its_add(tiny):
+    ds, frames = tiny
+    result = evaluate(ds, frames, lambda f: [as_estimate(g, (20.0, 0, 0)) for g in f.instances])
+    for s in result.scores:
+        assert s.add_mm == pytest.approx(20.0) and s.matched
+    # Every error is 20 mm: the curve steps from 0 to 1 at 20 of 100 mm, an exact area of 80. The VOC-style
+    # sum of the YCB-Video toolbox takes the first step's value at its upper end: (20 * 1/n + 80 * 1) / 100.
+    n = sum(s.obj_id == 1 for s in result.scores)
+    assert result.table()["1"]["ADD"] == pytest.approx(80.0 + 20.0 / n)
+
+
+def test_missing_estimates_are_failures_and_matching_is_by_closeness(tiny):
+    ds, frames = tiny
+    result = evaluate(ds, frames, lambda f: [])
+    assert all(not s.matched and np.isinf(s.add_mm) for s in result.scores)
+    assert result.table()["mean"]["ADD"] == 0.0
+    # A frame with two instances of object 1: estimates given in reverse order still match the right ones.
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    models = object_models(ds, [1])
+    gts = [g for g in frame.instances if g.obj_id == 1]
+    scores, _ = score_frame(frame, [as_estimate(g) for g in reversed(gts)], models)
+    assert all(s.add_mm < 1e-6 for s in scores)
+
+
+def test_only_as_many_estimates_as_ground_truths_count_the_highest_scored(tiny):
+    ds, frames = tiny
+    models = object_models(ds, [1])
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 1)
+    (gt,) = [g for g in frame.instances if g.obj_id == 1]
+    exact, far = as_estimate(gt, score=1.0), as_estimate(gt, (300.0, 0, 0), score=2.0)
+    # The extra, exact guess does not count: the higher-scored one is the estimate.
+    (s,), rows = score_frame(frame, [exact, far], models)
+    assert s.matched and s.add_mm == pytest.approx(300.0)
+    assert len(rows) == 2  # both are written to the results CSV (BOP applies the same rule there)
+    (s,), _ = score_frame(frame, [as_estimate(gt, score=3.0), far], models)
+    assert s.add_mm < 1e-6
+    # Two instances: three estimates, the lowest-scored exact one for the second instance is not used.
+    frame2 = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    g1, g2 = [g for g in frame2.instances if g.obj_id == 1]
+    ests = [as_estimate(g1, score=5.0), as_estimate(g1, (0, 40.0, 0), score=4.0), as_estimate(g2, score=1.0)]
+    scores, _ = score_frame(frame2, ests, models)
+    errs = sorted(sc.add_mm for sc in scores)
+    assert errs[0] < 1e-6 and errs[1] > 10.0
+
+
+def test_ground_truths_under_the_minimum_visible_fraction_are_not_targets(tiny):
+    import dataclasses
+
+    ds, frames = tiny
+    models = object_models(ds, [1])
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    g1, g2 = [g for g in frame.instances if g.obj_id == 1]
+    hidden, seen = dataclasses.replace(g1, visib_fract=0.05), dataclasses.replace(g2, visib_fract=0.9)
+    others = tuple(g for g in frame.instances if g.obj_id != 1)
+    frame = dataclasses.replace(frame, instances=(hidden, seen) + others)
+    ests = [as_estimate(seen, score=5.0), as_estimate(hidden, score=1.0)]
+    every, _ = score_frame(frame, ests, models)
+    assert sorted(s.gt_id for s in every) == sorted([g1.gt_id, g2.gt_id])
+    (only,), rows = score_frame(frame, ests, models, min_visib=0.1)  # BOP 2019's targets
+    assert only.gt_id == g2.gt_id and only.matched and only.add_mm < 1e-6
+    assert len(rows) == 2  # every estimate is still written to the results CSV
+    # Only the target can be matched: an estimate of the hidden one is scored against it, and fails.
+    (missed,), _ = score_frame(frame, [as_estimate(hidden)], models, min_visib=0.1)
+    assert missed.gt_id == g2.gt_id and missed.add_mm > 100.0
+    (none,), _ = score_frame(frame, [], models, min_visib=0.1)
+    assert none.gt_id == g2.gt_id and not none.matched
+    unknown = dataclasses.replace(frame, instances=(dataclasses.replace(g1, visib_fract=None),))
+    with pytest.raises(ValueError, match=f"gt_id {g1.gt_id}: no visib_fract"):
+        score_frame(unknown, [], models, min_visib=0.1)
+    assert len(score_frame(unknown, [], models)[0]) == 1
+
+
+def test_symmetric_object_scores_adds_in_the_add_column(tiny):
+    ds, frames = tiny
+    models = object_models(ds, [2])
+    assert models[2].symmetric  # the tiny dataset's cylinder has symmetries in models_info
+    posecnn = object_models(ds, [2], convention="posecnn")
+    assert not posecnn[2].symmetric  # obj 2 is not in PoseCNN's YCB-V list
+
+
+def test_report_files(tiny, tmp_path):
+    ds, frames = tiny
+    result = evaluate(ds, frames, lambda f: [as_estimate(g, (5.0, 0, 0)) for g in f.instances])
+    tables = {"paf": result.table()}
+    paths = write_report(tmp_path, tables, result, dataset_name="tiny_bop", split="test", names={1: "box"})
+    md = paths["markdown"].read_text()
+    assert md.startswith("| object | ADD | ADD-S | 2D | n |") and "| box |" in md and "**mean**" in md
+    doc = json.loads(paths["json"].read_text())
+    assert doc["tables"]["paf"]["1"]["n"] == sum(s.obj_id == 1 for s in result.scores)
+    rows = read_results_csv(paths["csv"])
+    assert paths["csv"].name == "kppaf_tinybop-test.csv" and len(rows) == len(result.estimates)
+    assert paths["curves"].stat().st_size > 1000
+    assert "ADD (paf)" in format_table({"paf": tables["paf"], "heatmaps": tables["paf"]})
+
+
+def test_vsd_and_bop_ar_from_rendered_depth(tiny):
+    from kppaf_core.data.render import render_depth
+
+    ds, frames = tiny
+    models = object_models(ds, [1], renderable=True)
+    frame = next(f for f in frames if any(i.obj_id == 1 for i in f.instances))
+    gt = next(i for i in frame.instances if i.obj_id == 1)
+    # The test depth: the object itself, rendered at its true pose.
+    depth = render_depth([(models[1].render_model, gt.R_cam_obj, gt.t_cam_obj_mm)], frame.K, (480, 640))
+    frame_one = type(frame)(frame.split, frame.scene_id, frame.im_id, frame.K, frame.depth_scale, frame.rgb_path,
+                            frame.depth_path, (gt,))
+    perfect, _ = score_frame(frame_one, [as_estimate(gt)], models, depth_test_mm=depth)
+    assert perfect[0].vsd == (0.0,) * 10
+    far, _ = score_frame(frame_one, [as_estimate(gt, (300.0, 0, 0))], models, depth_test_mm=depth)
+    assert far[0].vsd == (1.0,) * 10  # no overlap at all
+    result = EvalResult(scores=perfect + far, models=models, image_widths=[640])
+    t = result.table()["1"]
+    assert t["VSD"] == pytest.approx(0.5) and t["AR"] == pytest.approx(np.mean([t["VSD"], t["MSSD"], t["MSPD"]]))

@@ -1,0 +1,93 @@
+"""Multi-scale inference: maps of another input scale land on the base grid where the image content is,
+and a predictor with several scales averages what its single-scale parts give."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kppaf_core.learning.config import DecodeConfig
+from kppaf_core.learning.dataset import apply_affine, letterbox
+from kppaf_core.inference.predict import Predictor, resample_maps, scaled_hw
+
+STRIDE = 8
+C0 = STRIDE / 2 - 0.5  # input pixel of cell 0's centre
+
+
+def blob_maps(A: np.ndarray, input_hw: tuple[int, int], uv_img: np.ndarray, sigma_cells: float = 1.5):
+    """One channel per image point (x, y): a Gaussian of ``sigma_cells`` on the grid of the input that A maps the image into."""
+    h, w = input_hw[0] // STRIDE, input_hw[1] // STRIDE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    cells = (apply_affine(A, uv_img) - C0) / STRIDE
+    return np.stack([np.exp(-((jj - x) ** 2 + (ii - y) ** 2) / (2 * sigma_cells**2)) for x, y in cells]
+                    ).astype(np.float32)
+
+
+def test_scaled_hw_rounds_to_the_stride():
+    assert scaled_hw((240, 320), 1.0, 8) == (240, 320)
+    assert scaled_hw((240, 320), 1.5, 8) == (360, 480)
+    assert scaled_hw((240, 320), 1.25, 8) == (304, 400)
+    assert scaled_hw((16, 16), 0.25, 8) == (8, 8)
+
+
+@pytest.mark.parametrize("image_hw", [(480, 640), (300, 640), (480, 500)])  # exact fit, letterboxed, pillarboxed
+@pytest.mark.parametrize("scale", [0.75, 1.5, 2.0])
+def test_resampled_blobs_stay_on_their_image_points(image_hw, scale):
+    base_hw = (240, 320)
+    src_hw = scaled_hw(base_hw, scale, STRIDE)
+    A_base, A_src = letterbox(image_hw, base_hw), letterbox(image_hw, src_hw)
+    uv = np.array([[0.3 * image_hw[1], 0.4 * image_hw[0]], [0.71 * image_hw[1], 0.62 * image_hw[0]]])
+    out = resample_maps(blob_maps(A_src, src_hw, uv), A_src, A_base, base_hw, STRIDE)
+    assert out.shape == (2, base_hw[0] // STRIDE, base_hw[1] // STRIDE)
+    # The same blobs (same size in the image) drawn directly on the base grid: what resampling must give.
+    direct = blob_maps(A_base, base_hw, uv, sigma_cells=1.5 * A_base[0, 0] / A_src[0, 0])
+    np.testing.assert_allclose(out, direct, atol=0.12)  # bilinear sampling of a 1.5-cell Gaussian: error < 0.11
+    src_far = blob_maps(A_src, src_hw, uv[::-1])  # the blobs swapped: far from where they should be
+    assert np.abs(resample_maps(src_far, A_src, A_base, base_hw, STRIDE) - direct).max() > 0.5
+
+
+def test_resampling_onto_the_same_grid_is_the_identity():
+    A = letterbox((480, 640), (240, 320))
+    maps = np.random.default_rng(0).random((3, 30, 40)).astype(np.float32)
+    np.testing.assert_allclose(resample_maps(maps, A, A, (240, 320), STRIDE), maps, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [(), (0.0,), (1.0, 8.0), (-1.0,)])
+def test_decode_scales_are_checked(bad):
+    with pytest.raises(ValueError, match="decode.scales"):
+        DecodeConfig(scales=bad)
+
+
+def test_multi_scale_predictor_averages_its_scales():
+    """Built from the public API only: the (1, 1.5) maps are the mean of the 1.0 maps and the 1.5 maps, and
+    the 1.5 maps are a 360x480 network's maps resampled onto the 240x320 grid."""
+    from web_support import BOX_CHECKPOINT
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    shipped = Predictor.from_checkpoint(BOX_CHECKPOINT)
+    base = Predictor(shipped.model, shipped.objects, input_hw=shipped.input_hw,
+                     decode_cfg=dataclasses.replace(shipped.decode_cfg, scales=(1.0,)))
+    assert base.input_hw == (240, 320)
+    image = (np.random.default_rng(1).random((480, 640, 3)) * 255).astype(np.uint8)
+
+    def with_scales(*scales):
+        return Predictor(base.model, base.objects, input_hw=base.input_hw,
+                         decode_cfg=dataclasses.replace(base.decode_cfg, scales=scales))
+
+    hm1, pf1, A1, _ = base.network(image)
+    hm15, pf15, A15, _ = with_scales(1.5).network(image)
+    hm, pf, A, timings = with_scales(1.0, 1.5).network(image)
+    assert hm.shape == hm1.shape == hm15.shape and pf.shape == pf1.shape
+    np.testing.assert_array_equal(A, A1)
+    np.testing.assert_array_equal(A15, A1)
+    np.testing.assert_allclose(hm, (hm1 + hm15) / 2, atol=1e-5)
+    np.testing.assert_allclose(pf, (pf1 + pf15) / 2, atol=1e-5)
+
+    big = Predictor(base.model, base.objects, input_hw=(360, 480), decode_cfg=base.decode_cfg)
+    hm_big, pf_big, A_big, _ = big.network(image)
+    np.testing.assert_allclose(hm15, resample_maps(hm_big, A_big, A1, (240, 320), STRIDE), atol=1e-5)
+    assert set(timings) == {"preprocess", "network"}
+    assert not np.allclose(hm15, hm1, atol=1e-3)  # the scales see different things: the mean is not trivial

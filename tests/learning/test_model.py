@@ -1,0 +1,369 @@
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from kppaf_core.learning.model import (
+    IMAGENET_MEAN,
+    ModelConfig,
+    OpenPoseNet,
+    count_parameters,
+    load_backbone_weights,
+)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors gain nothing from threads, and on a busy 2-core machine OpenMP's waiting made these
+    tests ten times slower with 2 threads than with 1."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def tiny(**overrides) -> ModelConfig:
+    """A model small enough for many quick forward passes."""
+    base = ModelConfig(width_mult=0.125, stages=2, refine_kernel=3)
+    return dataclasses.replace(base, **overrides)
+
+
+# torchvision's VGG-19 `features`: output channels of its 16 convs, and "M" for its 5 max-pools.
+_VGG19 = [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512, 512, 512, 512, "M"]
+
+
+def fake_torchvision_vgg19(*, batch_norm: bool = False, n_convs: int = 10, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random tensors in torchvision's ``vgg19`` / ``vgg19_bn`` ``features.N`` layout (first ``n_convs`` convs)."""
+    g = torch.Generator().manual_seed(seed)
+    state: dict[str, torch.Tensor] = {}
+    idx, c_in, convs = 0, 3, 0
+    for item in _VGG19:
+        if convs == n_convs:
+            break
+        if item == "M":
+            idx += 1
+            continue
+        state[f"features.{idx}.weight"] = torch.randn(item, c_in, 3, 3, generator=g)
+        state[f"features.{idx}.bias"] = torch.randn(item, generator=g)
+        idx += 1
+        if batch_norm:
+            state[f"features.{idx}.weight"] = torch.rand(item, generator=g) + 0.5
+            state[f"features.{idx}.bias"] = torch.randn(item, generator=g)
+            state[f"features.{idx}.running_mean"] = torch.randn(item, generator=g)
+            state[f"features.{idx}.running_var"] = torch.rand(item, generator=g) + 0.5
+            state[f"features.{idx}.num_batches_tracked"] = torch.tensor(7)
+            idx += 1
+        idx += 1  # the ReLU
+        c_in, convs = item, convs + 1
+    state["classifier.0.weight"] = torch.randn(4, 4, generator=g)  # not ours: ignored
+    return state
+
+
+@pytest.fixture(scope="module")
+def vgg_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("weights") / "vgg19.pth"
+    torch.save(fake_torchvision_vgg19(), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def full_width_net() -> OpenPoseNet:
+    """The paper's VGG backbone at full width with one cheap stage (for weight loading)."""
+    return OpenPoseNet(ModelConfig(stages=1, refine_kernel=1))
+
+
+# ---- config -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("classes", [1, 3])
+def test_channel_counts(classes):
+    cfg = ModelConfig(num_classes=classes)
+    assert cfg.heatmap_channels == 8 * classes + 1
+    assert cfg.paf_channels == 24 * classes
+    assert cfg.stride == 8
+
+
+def test_presets():
+    paper, small = ModelConfig.paper(), ModelConfig.small()
+    assert (paper.backbone, paper.width_mult, paper.stages, paper.refine_kernel) == ("vgg19", 1.0, 6, 7)
+    assert small.stages == 3 and small.refine_kernel == 3 and small.width_mult < 1
+    assert ModelConfig.paper(num_classes=3).num_classes == 3
+    assert ModelConfig.small(stages=2).backbone == small.backbone
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        paper.stages = 2  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("stages", 0, "stages"),
+        ("num_keypoints", 0, "num_keypoints"),
+        ("refine_kernel", 4, "refine_kernel"),
+        ("backbone", "resnet", "backbone"),
+        ("width_mult", 0.0, "width_mult"),
+    ],
+)
+def test_config_rejects_bad_values(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        ModelConfig(**{field: value})
+
+
+def test_config_dict_round_trip():
+    cfg = ModelConfig.small(num_classes=2)
+    d = cfg.to_dict()
+    assert all(isinstance(v, (int, float, str, bool)) for v in d.values())
+    assert ModelConfig.from_dict(d) == cfg
+    with pytest.raises(ValueError, match="unknown ModelConfig fields"):
+        ModelConfig.from_dict({**d, "depth": 3})
+
+
+# ---- shapes -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("backbone", ["vgg19", "mobilenet"])
+@pytest.mark.parametrize("classes", [1, 3])
+def test_output_shapes(backbone, classes):
+    cfg = tiny(backbone=backbone, num_classes=classes, stages=3)
+    net = OpenPoseNet(cfg).eval()
+    with torch.no_grad():
+        heatmaps, pafs = net(torch.rand(2, 3, 64, 48))
+    assert len(heatmaps) == len(pafs) == 3
+    for h, p in zip(heatmaps, pafs):
+        assert h.shape == (2, 8 * classes + 1, 8, 6)
+        assert p.shape == (2, 24 * classes, 8, 6)
+        assert torch.isfinite(h).all() and torch.isfinite(p).all()
+    # Refinement stages see features and the previous maps; each stage's output differs.
+    assert not torch.equal(heatmaps[0], heatmaps[1])
+
+
+def test_paper_preset_structure_and_forward():
+    net = OpenPoseNet(ModelConfig.paper()).eval()
+    assert len(net.stages) == 6
+    convs = [m for m in net.backbone.modules() if isinstance(m, nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [64, 64, 128, 128, 256, 256, 256, 256, 512, 512, 256, 128]
+    refine_kernels = {m.kernel_size for m in net.stages[1].modules() if isinstance(m, nn.Conv2d)}
+    assert refine_kernels == {(7, 7), (1, 1)}
+    assert net.stages[1].heatmaps[0].conv.in_channels == 128 + 9 + 24
+    assert 45e6 < count_parameters(net) < 60e6  # OpenPose's ~52 M, with fewer output channels
+    with torch.no_grad():
+        heatmaps, pafs = net(torch.rand(1, 3, 32, 24))
+    assert heatmaps[-1].shape == (1, 9, 4, 3) and pafs[-1].shape == (1, 24, 4, 3)
+
+
+def test_small_preset_is_small_and_runs():
+    net = OpenPoseNet(ModelConfig.small())
+    assert count_parameters(net) < 1e6
+    heatmaps, pafs = net(torch.rand(2, 3, 64, 48))
+    assert len(heatmaps) == 3 and heatmaps[-1].shape == (2, 9, 8, 6) and pafs[-1].shape == (2, 24, 8, 6)
+
+
+def test_initial_background_is_near_one():
+    # The background label is ~1 almost everywhere, so the untrained net starts close to it. Seeded: the
+    # bound holds for typical initialisations, and an unseeded draw made the test depend on test order.
+    torch.manual_seed(0)
+    net = OpenPoseNet(tiny()).eval()
+    with torch.no_grad():
+        heatmaps, pafs = net(torch.rand(1, 3, 32, 32))
+    assert torch.allclose(heatmaps[-1][:, -1], torch.ones(1, 4, 4), atol=0.2)
+    assert heatmaps[-1][:, :-1].abs().max() < 0.2 and pafs[-1].abs().max() < 0.2
+
+
+# ---- input checks -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "shape", [(3, 32, 32), (1, 4, 32, 32), (1, 1, 32, 32), (1, 3, 30, 32), (1, 3, 32, 36), (1, 3, 0, 32)]
+)
+def test_rejects_bad_input_shapes(shape):
+    net = OpenPoseNet(tiny())
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\).*divisible by 8.*" + re.escape(str(shape))):
+        net(torch.rand(shape))
+
+
+def test_rejects_integer_images():
+    net = OpenPoseNet(tiny())
+    with pytest.raises(ValueError, match="float RGB in \\[0, 1\\].*uint8"):
+        net(torch.zeros(1, 3, 32, 32, dtype=torch.uint8))
+
+
+def test_normalises_inside_with_imagenet_statistics():
+    net = OpenPoseNet(tiny()).eval()
+    seen = []
+    net.backbone.register_forward_hook(lambda m, inp, out: seen.append(inp[0]))
+    mean_image = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1).expand(1, 3, 16, 16)
+    with torch.no_grad():
+        net(mean_image)
+    assert seen[0].abs().max() < 1e-6
+    assert "mean" not in net.state_dict() and "std" not in net.state_dict()  # constants, not weights
+    net.double()
+    with torch.no_grad():
+        heatmaps, _ = net(torch.rand(1, 3, 16, 16, dtype=torch.float64))
+    assert heatmaps[-1].dtype == torch.float64
+
+
+# ---- training -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("backbone, batch_norm", [("vgg19", False), ("mobilenet", True), ("mobilenet", False)])
+def test_gradient_reaches_the_first_layer(backbone, batch_norm):
+    torch.manual_seed(0)
+    net = OpenPoseNet(tiny(backbone=backbone, batch_norm=batch_norm))
+    heatmaps, pafs = net(torch.rand(2, 3, 32, 32))
+    sum(h.square().mean() for h in heatmaps + pafs).backward()
+    first = next(m for m in net.backbone.modules() if isinstance(m, nn.Conv2d))
+    assert first.in_channels == 3
+    assert first.weight.grad is not None and torch.isfinite(first.weight.grad).all()
+    assert first.weight.grad.abs().sum() > 0
+
+
+def label_like_target(cfg: ModelConfig, size: int, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(1, K*C+1, size, size)`` Gaussian blobs with the background channel last, ``(1, 2E*C, size, size)``
+    unit vectors on a random 30 % of the cells: shaped like the real labels."""
+    g = torch.Generator().manual_seed(seed)
+    yy, xx = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    centres = torch.rand(cfg.heatmap_channels - 1, 2, generator=g) * (size - 1)
+    blobs = torch.exp(-((yy - centres[:, :1, None]) ** 2 + (xx - centres[:, 1:, None]) ** 2) / 2)
+    heatmaps = torch.cat([blobs, (1 - blobs.amax(0, keepdim=True)).clamp(min=0)])  # (K*C+1, size, size)
+    angle = torch.rand(cfg.paf_channels // 2, 1, 1, generator=g) * 2 * torch.pi
+    on = (torch.rand(cfg.paf_channels // 2, size, size, generator=g) < 0.3).float()
+    pafs = torch.stack([angle.cos() * on, angle.sin() * on], dim=1).flatten(0, 1)  # (2E*C, size, size)
+    return heatmaps[None], pafs[None]
+
+
+@pytest.mark.parametrize("backbone, batch_norm", [("vgg19", False), ("mobilenet", True)])
+def test_tiny_model_overfits_a_fixed_target(backbone, batch_norm):
+    torch.manual_seed(0)
+    cfg = tiny(backbone=backbone, batch_norm=batch_norm)
+    net = OpenPoseNet(cfg)
+    x = torch.rand(1, 3, 32, 32)
+    target_h, target_p = label_like_target(cfg, 4)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(30):
+        heatmaps, pafs = net(x)
+        # OpenPose's loss: MSE summed over the stages (intermediate supervision).
+        loss = sum(((h - target_h) ** 2).mean() + ((p - target_p) ** 2).mean() for h, p in zip(heatmaps, pafs))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_count_parameters():
+    net = OpenPoseNet(tiny())
+    assert count_parameters(net) == sum(p.numel() for p in net.parameters())
+    n_backbone = sum(p.numel() for p in net.backbone.parameters())
+    net.backbone.requires_grad_(False)
+    assert count_parameters(net, trainable_only=True) == count_parameters(net) - n_backbone
+    assert count_parameters(OpenPoseNet(tiny(num_classes=3))) > count_parameters(net)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_runs_on_cuda():
+    net = OpenPoseNet(tiny()).cuda()
+    heatmaps, pafs = net(torch.rand(1, 3, 32, 32, device="cuda"))
+    assert heatmaps[-1].device.type == "cuda" and pafs[-1].shape == (1, 24, 4, 4)
+
+
+# ---- loading backbone weights -------------------------------------------------------------------
+
+
+def test_loads_torchvision_vgg19_by_order(vgg_file, full_width_net):
+    net = full_width_net
+    cpm_before = net.backbone.conv4_3_CPM.conv.weight.clone()
+    loaded = load_backbone_weights(net, vgg_file, strict=True)
+    source = fake_torchvision_vgg19()
+    assert len(loaded) == 20  # weight and bias of 10 convs
+    conv_idx = [0, 2, 5, 7, 10, 12, 14, 16, 19, 21]  # torchvision's indices of VGG-19's first 10 convs
+    for block, idx in zip(net.backbone.vgg_convs(), conv_idx):
+        assert torch.equal(block.conv.weight, source[f"features.{idx}.weight"])
+        assert torch.equal(block.conv.bias, source[f"features.{idx}.bias"])
+    assert loaded[0] == "backbone.conv1_1.conv.weight" and loaded[-1] == "backbone.conv4_2.conv.bias"
+    assert torch.equal(net.backbone.conv4_3_CPM.conv.weight, cpm_before)  # OpenPose's extras: not in VGG
+
+
+def test_wrong_shape_names_the_key(tmp_path, full_width_net):
+    state = fake_torchvision_vgg19()
+    state["features.5.weight"] = torch.zeros(128, 64, 1, 1)
+    path = tmp_path / "bad.pth"
+    torch.save(state, path)
+    before = full_width_net.backbone.conv1_1.conv.weight.clone()
+    with pytest.raises(ValueError, match=r"features\.5\.weight.*\(128, 64, 1, 1\).*expected \(128, 64, 3, 3\)"):
+        load_backbone_weights(full_width_net, path)
+    assert torch.equal(full_width_net.backbone.conv1_1.conv.weight, before)  # nothing half-loaded
+
+
+def test_torchvision_weights_need_a_full_width_vgg(vgg_file):
+    with pytest.raises(ValueError, match=r"features\.0\.weight.*expected \(16, 3, 3, 3\).*width_mult=0.25"):
+        load_backbone_weights(OpenPoseNet(tiny(width_mult=0.25)), vgg_file)
+    with pytest.raises(ValueError, match="backbone='vgg19'"):
+        load_backbone_weights(OpenPoseNet(tiny(backbone="mobilenet")), vgg_file)
+
+
+def test_too_few_convs_and_foreign_files_are_rejected(tmp_path, full_width_net):
+    path = tmp_path / "short.pth"
+    torch.save(fake_torchvision_vgg19(n_convs=4), path)
+    with pytest.raises(ValueError, match="4 conv weights"):
+        load_backbone_weights(full_width_net, path)
+    torch.save({"layer1.weight": torch.zeros(3)}, path)
+    with pytest.raises(ValueError, match="no backbone weights found"):
+        load_backbone_weights(full_width_net, path)
+    torch.save([torch.zeros(3)], path)
+    with pytest.raises(ValueError, match="expected a state dict"):
+        load_backbone_weights(full_width_net, path)
+
+
+def test_loads_torchvision_vgg19_bn_into_a_batch_norm_model(tmp_path):
+    net = OpenPoseNet(ModelConfig(stages=1, refine_kernel=1, batch_norm=True))
+    path = tmp_path / "vgg19_bn.pth"
+    source = fake_torchvision_vgg19(batch_norm=True)
+    torch.save(source, path)
+    loaded = load_backbone_weights(net, path, strict=True)
+    assert len(loaded) == 10 * 6  # conv weight (no bias: batch norm follows) + 5 batch-norm tensors
+    conv1_2 = net.backbone.conv1_2  # torchvision vgg19_bn: conv 3, batch norm 4
+    assert torch.equal(conv1_2.conv.weight, source["features.3.weight"])
+    assert torch.equal(conv1_2.bn.running_mean, source["features.4.running_mean"])
+    assert torch.equal(conv1_2.bn.weight, source["features.4.weight"])
+
+
+def test_vgg19_bn_into_a_plain_model_fails_under_strict(tmp_path, full_width_net):
+    path = tmp_path / "vgg19_bn.pth"
+    torch.save(fake_torchvision_vgg19(batch_norm=True), path)
+    with pytest.raises(ValueError, match="batch norm"):
+        load_backbone_weights(full_width_net, path, strict=True)
+
+
+@pytest.mark.parametrize("backbone", ["vgg19", "mobilenet"])
+def test_own_keys_round_trip(tmp_path, backbone):
+    cfg = tiny(backbone=backbone, batch_norm=True)
+    torch.manual_seed(0)
+    src = OpenPoseNet(cfg)
+    torch.manual_seed(1)
+    dst = OpenPoseNet(cfg)
+    full, bare = tmp_path / "full.pth", tmp_path / "bare.pth"
+    torch.save({"model": src.state_dict(), "step": 3}, full)  # a checkpoint-like wrapper
+    torch.save(src.backbone.state_dict(), bare)  # keys without the "backbone." prefix
+    for path in (full, bare):
+        loaded = load_backbone_weights(dst, path, strict=True)
+        assert set(loaded) == {f"backbone.{k}" for k in src.backbone.state_dict()}
+        for k, v in src.backbone.state_dict().items():
+            assert torch.equal(dst.backbone.state_dict()[k], v), k
+    # Only the backbone is taken from the file.
+    assert not torch.equal(dst.stages[0].heatmaps[0].conv.weight, src.stages[0].heatmaps[0].conv.weight)
+
+
+def test_strict_reports_missing_own_keys(tmp_path):
+    net = OpenPoseNet(tiny())
+    state = {f"backbone.{k}": v for k, v in net.backbone.state_dict().items()}
+    del state["backbone.conv1_1.conv.bias"]
+    path = tmp_path / "partial.pth"
+    torch.save(state, path)
+    with pytest.raises(ValueError, match=r"missing.*backbone\.conv1_1\.conv\.bias"):
+        load_backbone_weights(net, path, strict=True)
+    assert "backbone.conv1_1.conv.bias" not in load_backbone_weights(net, path)

@@ -1,0 +1,336 @@
+"""Training on a tiny BOP dataset on CPU: the loss falls, checkpoints round-trip, a killed run resumes to
+the same weights, and two DDP processes (gloo) end with identical weights and the configured batch."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kppaf_core.learning import checkpoint as ckpt
+from kppaf_core.data.bop import BopDataset
+from kppaf_core.learning.config import RunConfig, TrainConfig, from_dict, to_dict
+from kppaf_core.learning.dataset import DataConfig
+from kppaf_core.learning.model import ModelConfig
+
+TINY_MODEL = ModelConfig.small(width_mult=0.25, stages=2)
+TINY_DATA = DataConfig(input_hw=(96, 128))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A tiny BOP dataset and an FPS keypoint set of its box (obj 1), made on the dataset's own model."""
+    from dataset_factory import write_tiny_bop
+
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.fps import fps_keypoint_set
+    from kppaf_core.objects.mesh import load_mesh
+
+    root = tmp_path_factory.mktemp("tiny")
+    write_tiny_bop(root / "bop", splits={"train": (1, 2, 3), "test": (1,)})
+    ks_path = root / "box.json"
+    loaded = load_mesh(root / "bop" / "models" / "obj_000001.ply", "mm")
+    kps.save(fps_keypoint_set(loaded, 8, obj_id=1), ks_path)
+    return root / "bop", ks_path
+
+
+def run_config(dataset: Path, **train) -> RunConfig:
+    opts = dict(epochs=2, batch_size=2, lr=2e-3, warmup_steps=2, num_workers=0, val_frames=2, checkpoint_every=3)
+    opts.update(train)
+    return RunConfig(dataset=str(dataset), obj_ids=(1,), model=TINY_MODEL, data=TINY_DATA,
+                     train=TrainConfig(**opts))
+
+
+def kppaf_train(dataset: Path, ks: Path, out: Path, *extra: str, env=None, popen=False):
+    args = [sys.executable, "-m", "kppaf_core.cli", "train", "--dataset", str(dataset), "--keypoints", str(ks),
+            "--obj-id", "1", "--out", str(out), "--model.width-mult", "0.25", "--model.stages", "2",
+            "--data.input-hw", "96", "128", "--train.batch-size", "2", "--train.num-workers", "0",
+            "--train.warmup-steps", "2", "--train.lr", "0.002", *extra]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+    if popen:
+        return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_config_round_trips_through_a_dict():
+    cfg = run_config(Path("/data"), max_steps=7)
+    back = from_dict(RunConfig, json.loads(json.dumps(to_dict(cfg))))
+    assert back == cfg and back.data.input_hw == (96, 128) and back.model == TINY_MODEL
+
+
+def test_twenty_steps_lower_the_loss_and_checkpoint_round_trips(tiny, tmp_path):
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.learning.train import train
+
+    dataset, ks_path = tiny
+    cfg = run_config(dataset, max_steps=20, epochs=100)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, augment=False))  # a steadier loss
+    metrics = train(cfg, [kps.load(ks_path)], tmp_path / "run")
+    losses = [json.loads(line)["loss"] for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+              if "loss" in line]
+    assert len(losses) == 20
+    assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5])
+    c = ckpt.load(tmp_path / "run")
+    assert c.step == 20 and c.config == cfg
+    assert c.keypoint_sets[0] == kps.load(ks_path)
+    assert set(c.state) >= {"model", "optimizer", "scheduler"}
+    assert set(metrics["val"]) == {"ADD", "ADD-S", "2D"}
+    # A run folder that already holds a checkpoint is not overwritten by accident.
+    with pytest.raises(ValueError, match="--resume"):
+        train(cfg, [kps.load(ks_path)], tmp_path / "run")
+
+
+def test_killed_run_resumes_to_the_same_weights(tiny, tmp_path):
+    dataset, ks_path = tiny
+    common = ("--train.max-steps", "12", "--train.epochs", "100", "--train.checkpoint-every", "2",
+              "--train.val-frames", "0")
+    straight = kppaf_train(dataset, ks_path, tmp_path / "straight", *common)
+    assert straight.returncode == 0, straight.stdout + straight.stderr
+    proc = kppaf_train(dataset, ks_path, tmp_path / "killed", *common, popen=True)
+    ckpt_file = tmp_path / "killed" / ckpt.CHECKPOINT_NAME
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt_file.exists() and ckpt.load(ckpt_file).step >= 4:
+            break
+        time.sleep(0.05)
+    if proc.poll() is not None:
+        pytest.fail("the run ended before it could be killed:\n" + proc.stdout.read())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = ckpt.load(ckpt_file).step
+    assert 4 <= killed_at < 12
+    resumed = kppaf_train(dataset, ks_path, tmp_path / "killed", "--resume")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert f"at step {killed_at}" in resumed.stdout
+    a = json.loads((tmp_path / "straight" / "rank0.json").read_text())
+    b = json.loads((tmp_path / "killed" / "rank0.json").read_text())
+    assert a["step"] == b["step"] == 12
+    assert a["weights_sha256"] == b["weights_sha256"]
+
+
+def test_two_process_ddp_on_cpu(tiny, tmp_path):
+    dataset, ks_path = tiny
+    args = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29531",
+            "-m", "kppaf_core.cli", "train", "--dataset", str(dataset), "--keypoints", str(ks_path), "--obj-id", "1",
+            "--out", str(tmp_path / "ddp"), "--model.width-mult", "0.25", "--model.stages", "2",
+            "--data.input-hw", "96", "128", "--train.batch-size", "4", "--train.num-workers", "0",
+            "--train.max-steps", "4", "--train.val-frames", "0"]
+    result = subprocess.run(args, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    ranks = [json.loads((tmp_path / "ddp" / f"rank{r}.json").read_text()) for r in range(2)]
+    assert ranks[0]["weights_sha256"] == ranks[1]["weights_sha256"]
+    assert [r["samples_per_step"] for r in ranks] == [2, 2]
+    assert ranks[0]["effective_batch"] == 4 and ranks[0]["world_size"] == 2
+    assert ckpt.load(tmp_path / "ddp").step == 4
+
+
+def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
+    """The issue's user story: one command trains, one evaluates into the paper's table, one predicts."""
+    dataset, ks_path = tiny
+    result = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "3", "--train.val-frames", "1")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "validation AuC" in result.stdout
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = [sys.executable, "-m", "kppaf_core.cli"]
+    ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                         "--heatmaps-only", "--max-frames", "2"], capture_output=True, text=True, env=env, timeout=600)
+    assert ev.returncode == 0, ev.stdout + ev.stderr
+    assert "| object | ADD (paf) | ADD-S (paf) | 2D (paf) | ADD (heatmaps)" in ev.stdout
+    out = tmp_path / "run" / "eval-test"
+    assert {p.name for p in out.iterdir()} >= {"results.md", "results.json", "curves.png"}
+    # --min-visib scores only the instances at least that visible (BOP 2019's targets at 0.1): the train split
+    # has one instance 24 % visible.
+    ds = BopDataset(dataset)
+    visib = {(f.scene_id, f.im_id, i.gt_id): i.visib_fract for f in ds.frames("train") for i in f.instances}
+    key = lambda r: (r["scene_id"], r["im_id"], r["gt_id"])  # noqa: E731
+    scored = {}
+    for cut in ("0", "0.5"):
+        ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                             "--split", "train", "--no-vsd", "--min-visib", cut, "--out", str(tmp_path / cut)],
+                            capture_output=True, text=True, env=env, timeout=600)
+        assert ev.returncode == 0, ev.stdout + ev.stderr
+        scored[cut] = sorted(map(key, json.loads((tmp_path / cut / "results.json").read_text())["instances"]))
+    assert any(visib[k] < 0.5 for k in scored["0"])
+    assert scored["0.5"] == [k for k in scored["0"] if visib[k] >= 0.5]
+    bad = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                          "--min-visib", "1.5", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert bad.returncode == 2 and "--min-visib 1.5" in bad.stderr and not (tmp_path / "bad").exists()
+    image = next((dataset / "test").glob("*/rgb/*.png"))
+    pr = subprocess.run([*base, "predict", str(image), "--checkpoint", str(tmp_path / "run"), "--K", "600", "600",
+                         "320", "240", "--out", str(tmp_path / "pred.json")], capture_output=True, text=True, env=env,
+                        timeout=600)
+    assert pr.returncode == 0, pr.stdout + pr.stderr
+    doc = json.loads((tmp_path / "pred.json").read_text())
+    assert set(doc["timings_ms"]) == {"preprocess", "network", "peaks_grouping", "pnp", "total"}
+    bad = subprocess.run([*base, "predict", str(image), "--checkpoint", str(tmp_path / "run"), "--K", "1", "2"],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert bad.returncode == 2 and "--K takes 4 numbers" in bad.stderr
+
+
+def test_slim_checkpoint_predicts_like_the_full_one(tiny, tmp_path):
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.inference.predict import Predictor
+    from kppaf_core.learning.train import train
+
+    dataset, ks_path = tiny
+    train(run_config(dataset, max_steps=2, val_frames=0), [kps.load(ks_path)], tmp_path / "run")
+    result = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                             str(tmp_path / "slim.pt")], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    full, small = ckpt.load(tmp_path / "run"), ckpt.load(tmp_path / "slim.pt")
+    assert set(small.state) == {"model"} and small.config == full.config and small.step == full.step
+    assert (tmp_path / "slim.pt").stat().st_size < (tmp_path / "run" / "checkpoint.pt").stat().st_size
+    rgb = np.zeros((96, 128, 3), np.uint8)
+    a = Predictor.from_checkpoint(tmp_path / "run").network(rgb)[0]
+    b = Predictor.from_checkpoint(tmp_path / "slim.pt").network(rgb)[0]
+    np.testing.assert_array_equal(a, b)
+
+    scaled = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                             str(tmp_path / "ms.pt"), "--scales", "1", "1.5"], capture_output=True, text=True,
+                            timeout=300)
+    assert scaled.returncode == 0, scaled.stderr
+    ms = ckpt.load(tmp_path / "ms.pt")
+    assert ms.config.decode.scales == (1.0, 1.5) and ms.config.model == full.config.model
+    c = Predictor.from_checkpoint(tmp_path / "ms.pt").network(rgb)[0]
+    assert c.shape == a.shape and not np.allclose(c, a, atol=1e-6)  # the 1.5 scale's maps are averaged in
+    bad = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                          str(tmp_path / "bad.pt"), "--scales", "0"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "decode.scales" in bad.stderr and not (tmp_path / "bad.pt").exists()
+
+    tuned = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                            str(tmp_path / "tuned.pt"), "--keep", "best", "--peak-threshold", "0.25",
+                            "--min-fraction", "0.6", "--reproj-threshold", "12"], capture_output=True, text=True, timeout=300)
+    assert tuned.returncode == 0, tuned.stderr
+    dec, ref = ckpt.load(tmp_path / "tuned.pt").config.decode, full.config.decode
+    assert ref.keep == "all" and (dec.keep, dec.peaks.threshold, dec.group.min_fraction) == ("best", 0.25, 0.6)
+    assert dec.pnp.reproj_threshold_px == 12.0 and dec.pnp.method == ref.pnp.method
+    assert dec.peaks.refine == ref.peaks.refine and dec.scales == ref.scales
+    assert dec.group.num_samples == ref.group.num_samples
+    assert Predictor.from_checkpoint(tmp_path / "tuned.pt").decode_cfg == dec
+    for flag, value in (("--peak-threshold", "1.5"), ("--min-fraction", "-0.1"), ("--reproj-threshold", "0")):
+        bad = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "slim", str(tmp_path / "run"), "--out",
+                              str(tmp_path / "bad.pt"), flag, value], capture_output=True, text=True, timeout=300)
+        assert bad.returncode == 2 and flag in bad.stderr and not (tmp_path / "bad.pt").exists()
+
+
+def test_foreground_weight_scales_the_error_near_labels():
+    import torch
+
+    from kppaf_core.learning.train import stage_loss
+
+    hm_gt = torch.zeros(1, 3, 4, 4)
+    hm_gt[0, 0, 1, 1] = 1.0  # one keypoint cell; channel 2 is the background
+    paf_gt = torch.zeros(1, 2, 4, 4)
+    pred_hm = torch.zeros(1, 3, 4, 4)
+    pred_hm[0, 0, 1, 1] = 0.5  # error 0.25 on the foreground cell
+    pred_hm[0, 1, 3, 3] = 0.5  # error 0.25 on a background cell
+    plain = float(stage_loss([pred_hm], [paf_gt], hm_gt, paf_gt))
+    weighted = float(stage_loss([pred_hm], [paf_gt], hm_gt, paf_gt, fg_weight=10.0))
+    assert plain == pytest.approx(0.5 / 48)
+    assert weighted == pytest.approx((10 * 0.25 + 0.25) / 48)
+
+
+def test_a_finished_run_can_be_extended(tiny, tmp_path):
+    dataset, ks_path = tiny
+    first = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "2", "--train.val-frames", "0")
+    assert first.returncode == 0, first.stdout + first.stderr
+    more = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(tmp_path / "run"), "--resume",
+                           "--extend-to", "4"], capture_output=True, text=True, timeout=600)
+    assert more.returncode == 0, more.stdout + more.stderr
+    c = ckpt.load(tmp_path / "run")
+    assert c.step == 4 and c.config.train.max_steps == 4
+    bad = kppaf_train(dataset, ks_path, tmp_path / "other", "--extend-to", "4")
+    assert bad.returncode == 2 and "--resume" in bad.stderr
+
+
+def test_a_run_resumed_on_a_grown_dataset_keeps_whole_epochs(tiny, tmp_path):
+    """Frames added to the dataset between runs (``kppaf synth`` extends a set): the resumed run goes on with
+    epochs of the new length, each frame once an epoch, instead of mis-counting where the epoch stands."""
+    import shutil
+
+    dataset, ks_path = tiny
+    grown = tmp_path / "bop"
+    shutil.copytree(dataset, grown)
+    first = kppaf_train(grown, ks_path, tmp_path / "run", "--train.max-steps", "4", "--train.val-frames", "0")
+    assert first.returncode == 0, first.stdout + first.stderr
+
+    def frames_with_box():
+        return sum(any(i.obj_id == 1 for i in f.instances) for f in BopDataset(grown).frames("train"))
+
+    old = frames_with_box() // 2  # steps an epoch at batch 2
+    assert ckpt.load(tmp_path / "run").epoch == 4 // old
+    for n, scene in enumerate(sorted((grown / "train").iterdir())):
+        shutil.copytree(scene, grown / "train" / f"{20 + n:06d}")
+    new = frames_with_box() // 2
+    assert new == 2 * old
+    total = 4 + 2 * new
+    more = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(tmp_path / "run"), "--resume",
+                           "--extend-to", str(total)], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert more.returncode == 0, more.stdout + more.stderr
+    rows = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    steps = [r["step"] for r in rows if "loss" in r]
+    assert steps == list(range(1, total + 1))
+    per_epoch: dict[int, int] = {}
+    for r in rows:
+        per_epoch[r["epoch"]] = per_epoch.get(r["epoch"], 0) + 1
+    epochs = [r["epoch"] for r in rows]
+    assert epochs == sorted(epochs)  # epochs only go forward
+    resumed = [per_epoch[e] for e in sorted(per_epoch) if e > 4 // old]
+    assert max(per_epoch.values()) <= new and resumed[:-1] == [new] * (len(resumed) - 1)
+
+
+def test_slim_averages_several_runs_of_one_network(tiny, tmp_path):
+    """`kppaf slim A B`: the mean of the weights (a model soup) with batch-norm statistics from training frames."""
+    import shutil
+
+    import torch
+
+    dataset, ks_path = tiny
+    first = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "3", "--train.val-frames", "0")
+    assert first.returncode == 0, first.stdout + first.stderr
+    shutil.copy(tmp_path / "run" / "checkpoint.pt", tmp_path / "early.pt")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = [sys.executable, "-m", "kppaf_core.cli"]
+    more = subprocess.run([*base, "train", "--out", str(tmp_path / "run"), "--resume", "--extend-to", "6"],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert more.returncode == 0, more.stdout + more.stderr
+    soup = subprocess.run([*base, "slim", str(tmp_path / "early.pt"), str(tmp_path / "run"), "--out",
+                           str(tmp_path / "soup.pt"), "--dataset", str(dataset), "--bn-frames", "4",
+                           "--keep", "all"], capture_output=True, text=True, timeout=600, env=env)
+    assert soup.returncode == 0, soup.stdout + soup.stderr
+    a, b, s = (ckpt.load(p).state["model"] for p in (tmp_path / "early.pt", tmp_path / "run", tmp_path / "soup.pt"))
+    weights = [k for k in s if k.endswith(".weight") and s[k].dim() == 4]
+    stats = [k for k in s if k.endswith("running_mean")]
+    assert weights and stats
+    for k in weights:
+        torch.testing.assert_close(s[k], (a[k] + b[k]) / 2)
+    # Batch-norm statistics are measured again, not averaged.
+    assert any(not torch.allclose(s[k], (a[k] + b[k]) / 2) for k in stats)
+    soup_ckpt = ckpt.load(tmp_path / "soup.pt")
+    assert soup_ckpt.step == 6 and soup_ckpt.config.decode.keep == "all" and "optimizer" not in soup_ckpt.state
+    from kppaf_core.inference.predict import Predictor
+
+    image = np.zeros((96, 128, 3), np.uint8)
+    Predictor.from_checkpoint(tmp_path / "soup.pt")(image, np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]]))
+    # Another network, or a training set that is not there: rc 2, the file named, nothing written.
+    other = kppaf_train(dataset, ks_path, tmp_path / "other", "--train.max-steps", "1", "--train.val-frames", "0",
+                        "--model.stages", "3")
+    assert other.returncode == 0, other.stdout + other.stderr
+    early, run = str(tmp_path / "early.pt"), str(tmp_path / "run")
+    for runs, says in (([early, str(tmp_path / "other")], "another network"),
+                       ([early, run, "--dataset", str(tmp_path / "nowhere")], "nowhere: the training set")):
+        bad = subprocess.run([*base, "slim", *runs, "--out", str(tmp_path / "bad.pt")], capture_output=True,
+                             text=True, timeout=600, env=env)
+        assert bad.returncode == 2 and says in bad.stderr, bad.stderr
+        assert not (tmp_path / "bad.pt").exists()
