@@ -16,8 +16,9 @@ from typing import Literal
 
 import numpy as np
 
-from kppaf_core.learning.labels import LabelConfig, labels_from_poses, project
-from kppaf_core.objects.quality import YCBV_HW, YCBV_K, look_at
+from kppaf_core.geometry import look_at, project
+from kppaf_core.learning.labels import LabelConfig, labels_from_poses
+from kppaf_core.objects.quality import YCBV_HW, YCBV_K
 from kppaf_core.data.render import Light, RenderModel, render
 
 Show = Literal["heatmaps + PAFs", "heatmaps", "PAFs", "image"]

@@ -44,12 +44,3 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(text)
 
-
-def rigid(R, t):
-    """``(4, 4)`` homogeneous transform from a rotation ``(3, 3)`` and a translation ``(3,)``."""
-    import numpy as np
-
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = np.asarray(t).reshape(3)
-    return T

@@ -25,14 +25,13 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from kppaf_core.learning.labels import project
+from kppaf_core.geometry import BOX_EDGES, apply_affine, box_corners, cell_to_px_affine, compose, invert, project
 from kppaf_core.objects.mesh import decimate
 from kppaf_web import schemas as S
 
 _LOG = logging.getLogger(__name__)
 
 _BROWSER_IMAGE_EXTS = (".png", ".jpg", ".jpeg")
-_BOX_EDGES = [(0, 1), (0, 2), (1, 3), (2, 3), (4, 5), (4, 6), (5, 7), (6, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
 _THUMB_WIDTH = 160
 _CONTOUR_FACES = 4000  # meshes with more faces are decimated (vertex clustering) for the outline
 _CONTOUR_MASK_PX = 256  # the outline is rasterised at most this large, then scaled back
@@ -66,11 +65,6 @@ class BadRequest(ValueError):
 # Geometry
 
 
-def project_px(pts_obj_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` model points -> ``(N, 2)`` image pixels (``labels.project``); NaN behind the camera."""
-    return project(pts_obj_mm, R, t_mm, K)[0]
-
-
 def _points(uv: np.ndarray) -> list[S.Point | None]:
     """``(N, 2)`` -> JSON points, None where not finite."""
     return [(float(x), float(y)) if math.isfinite(x) and math.isfinite(y) else None for x, y in uv.tolist()]
@@ -86,7 +80,7 @@ def mesh_contour_px(vertices: np.ndarray, faces: np.ndarray, R: np.ndarray, t_mm
     pixels across), their outer contours in image pixels. Empty when part of the mesh is behind the camera."""
     import cv2
 
-    uv = project_px(vertices, R, t_mm, K)  # (V, 2)
+    uv = project(vertices, R, t_mm, K)[0]  # (V, 2)
     if not np.isfinite(uv).all():
         return []
     h, w = image_hw
@@ -120,14 +114,12 @@ class ObjectGeometry:
 
     @classmethod
     def from_mesh(cls, vertices_mm: np.ndarray, faces: np.ndarray) -> "ObjectGeometry":
-        from kppaf_core.evaluation.overlay import box_corners
-
         v, f, _ = decimate(vertices_mm, faces, _CONTOUR_FACES)
-        return cls(box_corners(vertices_mm), 0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f)
+        return cls(box_corners(vertices_mm.min(axis=0), vertices_mm.max(axis=0)), 0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f)
 
     def pose(self, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray, image_hw: tuple[int, int]) -> S.PoseGeometry:
-        box = project_px(self.corners_mm, R, t_mm, K)
-        axes = project_px(np.vstack([np.zeros(3), np.eye(3) * self.axis_mm]), R, t_mm, K)
+        box = project(self.corners_mm, R, t_mm, K)[0]
+        axes = project(np.vstack([np.zeros(3), np.eye(3) * self.axis_mm]), R, t_mm, K)[0]
         in_front = bool(np.isfinite(box).all())
         contour = mesh_contour_px(self.vertices_mm, self.faces, R, t_mm, K, image_hw) if in_front else []
         return S.PoseGeometry(R_cam_obj=np.asarray(R, float).tolist(), t_cam_obj_mm=np.asarray(t_mm, float).tolist(),
@@ -150,12 +142,10 @@ class _Net:
 
     def slices(self) -> dict[int, tuple[slice, slice]]:
         """obj_id -> (heatmap channels, PAF channels) of that object."""
-        out, k0, e0 = {}, 0, 0
-        for o in self.predictor.objects:
-            out[o.obj_id] = (slice(k0, k0 + o.num_keypoints), slice(e0, e0 + 2 * len(o.edges)))
-            k0 += o.num_keypoints
-            e0 += 2 * len(o.edges)
-        return out
+        from kppaf_core.learning.dataset import channel_slices
+
+        objects = self.predictor.objects
+        return {o.obj_id: s for o, s in zip(objects, channel_slices(objects))}
 
 
 @dataclass(frozen=True, eq=False)
@@ -560,15 +550,12 @@ class Inspector:
         return out
 
     def map_infos(self, ref: _FrameRef, maps: list[_Maps] | None) -> list[S.MapInfo]:
-        from kppaf_core.learning.dataset import compose, invert
-
         if maps is None:
             return []
         out = []
         for net, m in zip(self.nets, maps):
             stride = net.predictor.decode_cfg.peaks.stride
-            cell_to_input = np.array([[stride, 0.0, stride / 2 - 0.5], [0.0, stride, stride / 2 - 0.5]])
-            A_img_map = compose(invert(m.A), cell_to_input).tolist()
+            A_img_map = compose(invert(m.A), cell_to_px_affine(stride)).tolist()
             hw = (int(m.heatmaps.shape[1]), int(m.heatmaps.shape[2]))
             out.extend(S.MapInfo(obj_id=o.obj_id, map_hw=hw, A_img_map=A_img_map) for o in net.predictor.objects)
         return out
@@ -644,7 +631,6 @@ class Inspector:
 
     def _decode(self, ref: _FrameRef, maps: list[_Maps], params: S.DecodeParams | None):
         """Grouping and PnP of every network on its cached maps -> (core instances, peak lists, timings)."""
-        from kppaf_core.learning.dataset import apply_affine, invert
         from kppaf_core.inference.peaks import find_peaks
         from kppaf_core.inference.predict import decode
 
@@ -877,7 +863,7 @@ class Inspector:
         return S.Info(title=self.title, dataset=self.dataset.name, source=self.source, splits=self.splits,
                       num_frames=len(self._refs), objects=objects, has_maps=bool(self.nets),
                       decode=self.default_params(), sliders=self.sliders(), thresholds=thresholds,
-                      box_edges=_BOX_EDGES)
+                      box_edges=BOX_EDGES.tolist())
 
 
 def params_of(cfg) -> S.DecodeParams:

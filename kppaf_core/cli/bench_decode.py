@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from kppaf_core.geometry import project
+
 if TYPE_CHECKING:
     from kppaf_core.cli.bench import BenchEntry
 
@@ -84,13 +86,6 @@ def box_keypoints_mm(size_mm: tuple[float, float, float] = (120.0, 80.0, 60.0)) 
     return np.array(upper + lower, dtype=np.float64)
 
 
-def project(pts_obj_mm: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` object points -> ``(N, 2)`` pixels under ``T_cam_obj = (R, t)``."""
-    p = pts_obj_mm @ R.T + t  # (N, 3)
-    q = p @ K.T
-    return q[:, :2] / q[:, 2:]
-
-
 def rotation(rotvec: Sequence[float]) -> np.ndarray:
     """``(3,)`` axis-angle -> ``(3, 3)`` rotation (Rodrigues)."""
     r = np.asarray(rotvec, dtype=np.float64)
@@ -110,7 +105,7 @@ def noisy_scene(seed: int = 0, *, num_spurious: int = 4, noise: float = 0.01):
     pts = box_keypoints_mm()
     R = rotation([0.5, -0.4, 0.3])
     t = np.array([15.0, -10.0, 650.0])
-    uv = project(pts, R, t, K)
+    uv = project(pts, R, t, K)[0]
     heat, pafs = synthetic_maps([uv], PAPER_EDGES, (60, 80))
     gy, gx = np.indices((60, 80))  # cells
     for _ in range(num_spurious):

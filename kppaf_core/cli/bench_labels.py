@@ -18,7 +18,7 @@ def bench_input() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``uv_px (1, 8, 2)``, ``visible (1, 8)``, ``edges (12, 2)``: a 100 x 80 x 60 mm box at 700 mm."""
     from scipy.spatial.transform import Rotation
 
-    from kppaf_core.learning.labels import project
+    from kppaf_core.geometry import project
 
     corners = np.array([[x, y, z] for z in (30, -30) for x, y in ((50, 40), (-50, 40), (-50, -40), (50, -40))],
                        dtype=np.float64)

@@ -28,7 +28,7 @@ def demo_model_path(name: str, root: Path | None = None) -> Path:
 
 def demo_synth_config() -> "SynthConfig":  # noqa: F821
     """The synthetic-data settings of the demo's test set (the defaults; its seed keeps it held out)."""
-    from kppaf_core.synth import SynthConfig
+    from kppaf_core.data.synth import SynthConfig
 
     return SynthConfig()
 
@@ -36,7 +36,7 @@ def demo_synth_config() -> "SynthConfig":  # noqa: F821
 def build_demo_test_set(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, progress: bool = False):
     """Render (or complete) the demo's held-out test set: all three demo objects, seed ``DEMO_TEST_SEED``
     (the demo models were trained on seed 0), ``frames`` frames over its train and test splits."""
-    from kppaf_core.synth import synthesize
+    from kppaf_core.data.synth import synthesize
 
     root = default_root()
     sets = [root / f"{name}.json" for name in demo_names()]
@@ -54,12 +54,12 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
     """
     import cv2
 
-    from kppaf_core import checkpoint as ckpt
-    from kppaf_core.bop import BopDataset
-    from kppaf_core.evaluate import evaluate_frames
-    from kppaf_core.mesh import load_mesh
-    from kppaf_core.overlay import prediction_overlay
-    from kppaf_core.predict import Predictor
+    from kppaf_core.learning import checkpoint as ckpt
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.evaluation.evaluate import evaluate_frames
+    from kppaf_core.objects.mesh import load_mesh
+    from kppaf_core.evaluation.overlay import prediction_overlay
+    from kppaf_core.inference.predict import Predictor
 
     out_dir = Path(out_dir)
     dataset_dir = out_dir / "dataset"
@@ -88,6 +88,7 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
             hm, pf, A, _ = predictor.network(rgb)
             pred = predictor(rgb, frame.K)
             img = prediction_overlay(rgb, frame.K, pred.instances, predictor.objects, heatmaps=hm, A_in_img=A,
+                                     stride=predictor.decode_cfg.peaks.stride,
                                      ground_truth=[g for g in frame.instances if g.obj_id == obj.obj_id],
                                      vertices_mm=vertices)
             p = overlay_dir / f"{name}_{frame.scene_id:06d}_{frame.im_id:06d}.png"

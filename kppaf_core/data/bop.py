@@ -35,7 +35,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from kppaf_core.atomic import atomic_write_text, rigid
+from kppaf_core.atomic import atomic_write_text
+from kppaf_core.geometry import rigid
 
 if TYPE_CHECKING:
     from kppaf_core.objects.symmetry import ContinuousSymmetry

@@ -21,6 +21,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from kppaf_core.geometry import BOX_EDGES, box_corners, project_cam
+
 log = logging.getLogger(__name__)
 
 Wrap = Literal["clamp", "repeat"]
@@ -367,9 +369,6 @@ def _check_items(items: Sequence) -> list[tuple[RenderModel, np.ndarray, np.ndar
     return checked
 
 
-_BOX_EDGES = np.array([(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1])
-
-
 def _pixel_window(bounds_mm: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, h: int, w: int
                   ) -> tuple[int, int, int, int] | None:
     """``(u0, u1, v0, v1)`` inclusive pixel range covering the projection of the posed bounding box, clipped
@@ -378,22 +377,20 @@ def _pixel_window(bounds_mm: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.nda
     The box is first cut at z = ``_NEAR_MM``: its corners in front plus the crossings of its 12 edges with
     that plane span the visible part, so boxes that reach behind the camera still project correctly.
     """
-    idx = np.arange(8)
-    corners_obj = np.stack([bounds_mm[(idx >> k) & 1, k] for k in range(3)], axis=1)  # (8, 3)
+    corners_obj = box_corners(bounds_mm[0], bounds_mm[1])  # (8, 3)
     corners = corners_obj @ R.T + t  # (8, 3) camera frame
     z = corners[:, 2]
     pts = [corners[z >= _NEAR_MM]]
-    za, zb = z[_BOX_EDGES[:, 0]], z[_BOX_EDGES[:, 1]]
+    za, zb = z[BOX_EDGES[:, 0]], z[BOX_EDGES[:, 1]]
     cross = (za - _NEAR_MM) * (zb - _NEAR_MM) < 0
     if cross.any():
-        a, b = corners[_BOX_EDGES[cross, 0]], corners[_BOX_EDGES[cross, 1]]
+        a, b = corners[BOX_EDGES[cross, 0]], corners[BOX_EDGES[cross, 1]]
         f = ((_NEAR_MM - a[:, 2]) / (b[:, 2] - a[:, 2]))[:, None]
         pts.append(a + f * (b - a))
     pts = np.concatenate(pts)
     if len(pts) == 0:
         return None
-    proj = pts @ K.T
-    uv = proj[:, :2] / proj[:, 2:3]
+    uv = project_cam(pts, K)
     # One pixel of margin against rounding; the window only has to contain every pixel that can hit.
     u0, v0 = np.floor(uv.min(axis=0)) - 1
     u1, v1 = np.ceil(uv.max(axis=0)) + 1

@@ -31,6 +31,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from kppaf_core.geometry import project_cam
+
 # (M, 4, 4) transforms, or bop_toolkit's list of {"R": (3, 3), "t": (3, 1)}.
 SymmetriesLike = ArrayLike | Sequence[Mapping[str, ArrayLike]]
 
@@ -426,13 +428,6 @@ def adds_many(
     return _adds_core(R_e, t_e, R_g, t_g, kd, q_pts, workers)
 
 
-def _project(X: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 3) camera-frame points -> (..., 2) pixels, pinhole (OpenCV, no distortion)."""
-    uvw = X @ K.T  # (..., 3)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return uvw[..., :2] / uvw[..., 2:3]
-
-
 def proj2d(
     R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, K: ArrayLike, pts: ArrayLike | ModelPoints
 ) -> float:
@@ -450,7 +445,7 @@ def proj2d(
     R_g, t_g = _rot(R_gt, "R_gt"), _vec(t_gt, "t_gt")
     K = _intrinsics(K)
     p = _points(pts)
-    duv = _project(p @ R_e.T + t_e, K) - _project(p @ R_g.T + t_g, K)  # (N, 2)
+    duv = project_cam(p @ R_e.T + t_e, K) - project_cam(p @ R_g.T + t_g, K)  # (N, 2)
     return float(np.sqrt((duv * duv).sum(axis=1)).mean())
 
 
@@ -510,12 +505,12 @@ def mspd(
     R_s, t_s = _sym_poses(R_g, t_g, syms)
     if not _finite_pose(R_e, t_e, R_g, t_g):
         return math.nan
-    uv_est = _project(p @ R_e.T + t_e, K)  # (N, 2)
+    uv_est = project_cam(p @ R_e.T + t_e, K)  # (N, 2)
     best = math.inf
     step = max(1, _CHUNK_ROWS // p.shape[0])
     for s in range(0, R_s.shape[0], step):
         gt = p[None] @ R_s[s:s + step].transpose(0, 2, 1) + t_s[s:s + step, None, :]  # (m, N, 3)
-        duv = _project(gt, K) - uv_est[None]  # (m, N, 2)
+        duv = project_cam(gt, K) - uv_est[None]  # (m, N, 2)
         sq = (duv * duv).sum(axis=2)  # (m, N)
         # A point on the camera plane (z = 0) projects to inf or NaN: that symmetry scores inf, not NaN.
         worst = np.where(np.isnan(sq), np.inf, sq).max(axis=1)  # (m,) squared

@@ -9,30 +9,29 @@ from typing import Sequence
 
 import numpy as np
 
+from kppaf_core.geometry import BOX_EDGES, box_corners, cell_to_px_affine, compose, invert, project_cam
+
 # One colour per instance (RGB), the ground truth in white.
 PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
            (70, 240, 240), (240, 50, 230)]
 GT_COLOUR = (255, 255, 255)
 
 
-def heatmap_overlay(rgb: np.ndarray, heatmaps: np.ndarray, A_in_img: np.ndarray, *, channel: int | None = None,
-                    alpha: float = 0.6) -> np.ndarray:
+def heatmap_overlay(rgb: np.ndarray, heatmaps: np.ndarray, A_in_img: np.ndarray, *, stride: int,
+                    channel: int | None = None, alpha: float = 0.6) -> np.ndarray:
     """The maximum over keypoint heatmaps (or one ``channel``), colour-mapped and blended on the image.
 
     Args:
         rgb: ``(H, W, 3) uint8``.
         heatmaps: ``(K + 1, Hm, Wm)`` network output (background channel last).
-        A_in_img: 2x3 affine from image pixels to network-input pixels (the maps are at stride 8 of it).
+        A_in_img: 2x3 affine from image pixels to network-input pixels (the maps are at ``stride`` of it).
     """
     import cv2
 
     h, w = rgb.shape[:2]
     maps = heatmaps[:-1] if channel is None else heatmaps[channel : channel + 1]
     m = np.clip(maps.max(axis=0), 0, 1)  # (Hm, Wm)
-    stride_in = np.array([[8.0, 0, 3.5], [0, 8.0, 3.5]])  # map cell -> input pixel centres
-    from kppaf_core.learning.dataset import compose, invert
-
-    A_map_img = compose(invert(stride_in), A_in_img)  # image pixel -> map cell
+    A_map_img = compose(invert(cell_to_px_affine(stride)), A_in_img)  # image pixel -> map cell
     up = cv2.warpAffine(m.astype(np.float32), A_map_img, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     colour = cv2.applyColorMap((up * 255).astype(np.uint8), cv2.COLORMAP_JET)[:, :, ::-1]
     weight = (alpha * up)[:, :, None]
@@ -56,28 +55,18 @@ def draw_skeleton(rgb: np.ndarray, uv_px: np.ndarray, edges: np.ndarray, colour:
     return out
 
 
-def box_corners(vertices_mm: np.ndarray) -> np.ndarray:
-    """``(8, 3)`` corners of the axis-aligned bounding box of model vertices."""
-    lo, hi = vertices_mm.min(axis=0), vertices_mm.max(axis=0)
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-
-
-_BOX_EDGES = [(0, 1), (0, 2), (1, 3), (2, 3), (4, 5), (4, 6), (5, 7), (6, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
-
-
 def draw_pose(rgb: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, vertices_mm: np.ndarray,
               colour: Sequence[int], *, dashed: bool = False, axes: bool = True) -> np.ndarray:
     """The model's 3D bounding box (and its axes) under a pose, on a copy of the image."""
     import cv2
 
     out = np.ascontiguousarray(rgb.copy())
-    corners = box_corners(vertices_mm) @ R.T + t  # (8, 3) camera frame
+    corners = box_corners(vertices_mm.min(axis=0), vertices_mm.max(axis=0)) @ R.T + t  # (8, 3) camera frame
     if (corners[:, 2] <= 1).any():
         return out
-    uv = corners @ K.T
-    uv = (uv[:, :2] / uv[:, 2:]).round().astype(int)
+    uv = project_cam(corners, K).round().astype(int)
     col = tuple(int(c) for c in colour)
-    for a, b in _BOX_EDGES:
+    for a, b in BOX_EDGES:
         p, q = uv[a], uv[b]
         if dashed:
             n = max(2, int(np.hypot(*(q - p)) // 8))
@@ -91,20 +80,22 @@ def draw_pose(rgb: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, vert
         origin = np.array([0.0, 0, 0])
         for i, c in enumerate([(255, 0, 0), (0, 255, 0), (0, 0, 255)]):
             ends = np.stack([origin, np.eye(3)[i] * size]) @ R.T + t
-            p = ends @ K.T
-            p = (p[:, :2] / p[:, 2:]).round().astype(int)
+            p = project_cam(ends, K).round().astype(int)
             cv2.line(out, tuple(p[0]), tuple(p[1]), c, 1 if dashed else 2, cv2.LINE_AA)
     return out
 
 
 def prediction_overlay(rgb: np.ndarray, K: np.ndarray, instances: Sequence, objects: Sequence, *,
-                       heatmaps: np.ndarray | None = None, A_in_img: np.ndarray | None = None,
+                       heatmaps: np.ndarray | None = None, A_in_img: np.ndarray | None = None, stride: int | None = None,
                        ground_truth: Sequence = (), vertices_mm: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """One picture of a frame's result: heatmaps (if given) beneath, each instance's skeleton and pose
-    in its own colour, and the ground-truth poses as dashed white boxes."""
+    in its own colour, and the ground-truth poses as dashed white boxes. ``heatmaps`` need ``A_in_img`` and
+    the network's ``stride``."""
     out = rgb
-    if heatmaps is not None and A_in_img is not None:
-        out = heatmap_overlay(out, heatmaps, A_in_img)
+    if heatmaps is not None:
+        if A_in_img is None or stride is None:
+            raise ValueError("heatmaps need A_in_img and stride (the network's output stride)")
+        out = heatmap_overlay(out, heatmaps, A_in_img, stride=stride)
     by_id = {o.obj_id: o for o in objects}
     vertices_mm = vertices_mm or {}
     for gt in ground_truth:

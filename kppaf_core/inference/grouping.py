@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kppaf_core.inference.peaks import PeakConfig, Peaks, global_maxima, px_to_cell
+from kppaf_core.geometry import px_to_cell
+from kppaf_core.inference.peaks import PeakConfig, Peaks, global_maxima
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kppaf_core.geometry import cell_centre_px
+
 # Values are clamped to this before the log, so that a zero neighbour gives a large but finite curvature.
 _LOG_FLOOR = 1e-6
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
@@ -54,16 +56,6 @@ class Peaks:
     @staticmethod
     def empty() -> "Peaks":
         return Peaks(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.float32))
-
-
-def cell_centre_px(ij: np.ndarray, stride: int) -> np.ndarray:
-    """``(..., 2)`` continuous cell coordinates ``(j, i)`` -> ``(..., 2)`` input pixels ``(x, y)``."""
-    return np.asarray(ij, dtype=np.float64) * stride + (stride / 2 - 0.5)
-
-
-def px_to_cell(uv_px: np.ndarray, stride: int) -> np.ndarray:
-    """``(..., 2)`` input pixels ``(x, y)`` -> ``(..., 2)`` continuous cell coordinates ``(j, i)``."""
-    return (np.asarray(uv_px, dtype=np.float64) - (stride / 2 - 0.5)) / stride
 
 
 def _check_heatmaps(heatmaps: np.ndarray) -> np.ndarray:

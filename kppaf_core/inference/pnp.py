@@ -16,7 +16,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from kppaf_core.atomic import rigid
+from kppaf_core.geometry import project_cam, rigid
 
 from kppaf_core.inference.grouping import Instance
 
@@ -80,10 +80,10 @@ def _reproj_err(obj: np.ndarray, img: np.ndarray, K: np.ndarray, R: np.ndarray, 
         import cv2
 
         R = cv2.Rodrigues(R)[0]
-    q = obj @ (K @ R).T + K @ t.reshape(3)  # (n, 3) homogeneous pixels
-    z = q[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.hypot(q[:, 0] / z - img[:, 0], q[:, 1] / z - img[:, 1])
+    p_cam = obj @ R.T + t.reshape(3)  # (n, 3)
+    z = p_cam[:, 2]
+    with np.errstate(invalid="ignore"):
+        err = np.linalg.norm(project_cam(p_cam, K) - img, axis=1)
     return np.where(z > 0, err, np.inf)
 
 

@@ -14,9 +14,10 @@ from typing import Sequence
 import numpy as np
 
 from kppaf_core.learning.config import DecodeConfig
-from kppaf_core.learning.dataset import ObjectSpec, apply_affine, invert, letterbox
+from kppaf_core.geometry import apply_affine, cell_centre_px, invert, px_to_cell
+from kppaf_core.learning.dataset import ObjectSpec, channel_slices, letterbox
 from kppaf_core.inference.grouping import group, heatmaps_only
-from kppaf_core.inference.peaks import cell_centre_px, find_peaks, px_to_cell
+from kppaf_core.inference.peaks import find_peaks
 from kppaf_core.inference.pnp import solve_instances
 
 
@@ -98,12 +99,9 @@ def decode(
     A_img_in = invert(A_in_img)
     t0 = time.perf_counter()
     grouped = []
-    k0 = e0 = 0
-    for obj in objects:
-        hm = heatmaps[k0 : k0 + obj.num_keypoints]  # (K, Hm, Wm)
-        pf = pafs[e0 : e0 + 2 * len(obj.edges)]  # (2E, Hm, Wm)
-        k0 += obj.num_keypoints
-        e0 += 2 * len(obj.edges)
+    for obj, (hm_channels, paf_channels) in zip(objects, channel_slices(objects)):
+        hm = heatmaps[hm_channels]  # (K, Hm, Wm)
+        pf = pafs[paf_channels]  # (2E, Hm, Wm)
         if cfg.mode == "heatmaps":
             insts = heatmaps_only(hm, cfg=cfg.peaks)
             insts = [i for i in insts if i.num_keypoints >= cfg.group.min_keypoints]

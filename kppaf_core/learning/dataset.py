@@ -16,7 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
-from kppaf_core.learning.labels import LabelConfig, keypoint_visibility, project, render_labels_multi
+from kppaf_core.geometry import apply_affine, compose, project
+from kppaf_core.learning.labels import LabelConfig, keypoint_visibility, render_labels_multi
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,18 @@ class ObjectSpec:
         return len(self.symmetries_discrete) > 0 or len(self.symmetries_continuous) > 0
 
 
+def channel_slices(objects: Sequence[ObjectSpec]) -> list[tuple[slice, slice]]:
+    """Each object's channels in a network's output, in ``objects``' order: ``(heatmap channels, PAF
+    channels)``. The heatmaps stack every object's K channels (the shared background last), the PAFs every
+    object's 2E channels."""
+    out, k0, e0 = [], 0, 0
+    for o in objects:
+        out.append((slice(k0, k0 + o.num_keypoints), slice(e0, e0 + 2 * len(o.edges))))
+        k0 += o.num_keypoints
+        e0 += 2 * len(o.edges)
+    return out
+
+
 def letterbox(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> np.ndarray:
     """The 2x3 affine that fits an image of ``image_hw`` into ``input_hw``, aspect kept, centred."""
     h, w = image_hw
@@ -82,28 +95,6 @@ def letterbox(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> np.ndarra
     ox = (wi - s * w) / 2 + 0.5 * s - 0.5
     oy = (hi - s * h) / 2 + 0.5 * s - 0.5
     return np.array([[s, 0, ox], [0, s, oy]], dtype=np.float64)
-
-
-def compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """The 2x3 affine ``A o B`` (B first)."""
-    A3 = np.vstack([A, [0, 0, 1]])
-    B3 = np.vstack([B, [0, 0, 1]])
-    return (A3 @ B3)[:2]
-
-
-def invert(A: np.ndarray) -> np.ndarray:
-    return np.linalg.inv(np.vstack([A, [0, 0, 1]]))[:2]
-
-
-def apply_affine(A: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``(..., 2)`` points through a 2x3 affine."""
-    return uv @ A[:, :2].T + A[:, 2]
-
-
-def affine_K(A: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Intrinsics of the warped image for a scale-and-shift affine (no rotation), e.g. a letterbox."""
-    A3 = np.vstack([A, [0, 0, 1]])
-    return A3 @ K
 
 
 def random_similarity(rng: np.random.Generator, input_hw: tuple[int, int], cfg: DataConfig) -> tuple[np.ndarray, float]:

@@ -15,8 +15,8 @@ coordinates, as OpenCV). In map units a pixel position ``x`` sits at ``(x + 0.5)
   overlap on a channel the vectors are averaged.
 
 ``render_labels`` is the vectorised implementation; ``render_labels_reference`` is a per-cell loop written
-for clarity, which the tests hold it to. ``project``, ``keypoint_visibility`` and ``labels_from_poses``
-turn BOP poses (millimetres, OpenCV camera) into the keypoints the renderers take.
+for clarity, which the tests hold it to. ``keypoint_visibility`` and ``labels_from_poses`` (with
+``geometry.project``) turn BOP poses (millimetres, OpenCV camera) into the keypoints the renderers take.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import numpy as np
+
+from kppaf_core.geometry import project
 
 # Cells exactly on the PAF band's border (e.g. an axis-aligned edge one cell away) are inside; the slack
 # keeps float32 rounding from dropping them, and both implementations use it.
@@ -379,48 +381,6 @@ def render_labels_reference(
 
 
 # --- from poses ---------------------------------------------------------------------------------------------
-
-
-def project(
-    pts_obj_mm: np.ndarray, R_cam_obj: np.ndarray, t_cam_obj_mm: np.ndarray, K: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Project object points with an OpenCV camera: ``p_cam = R_cam_obj @ p_obj + t_cam_obj``.
-
-    Args:
-        pts_obj_mm: ``(K, 3)`` points in the object frame, mm.
-        R_cam_obj: ``(3, 3)``, or ``(I, 3, 3)`` for I instances.
-        t_cam_obj_mm: ``(3,)``, or ``(I, 3)``, mm.
-        K: ``(3, 3)`` intrinsics.
-
-    Returns:
-        ``uv_px (K, 2)`` and ``z_mm (K,)`` (``(I, K, 2)`` and ``(I, K)`` when batched). Points with
-        ``z <= 0`` (behind the camera) get NaN ``uv``; callers mark them not visible.
-    """
-    pts = np.asarray(pts_obj_mm, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"pts_obj_mm should be (K, 3), got {pts.shape}")
-    R = np.asarray(R_cam_obj, dtype=np.float64)
-    t = np.asarray(t_cam_obj_mm, dtype=np.float64)
-    batched = R.ndim == 3
-    if R.shape[-2:] != (3, 3) or R.ndim not in (2, 3):
-        raise ValueError(f"R_cam_obj should be (3, 3) or (I, 3, 3), got {R.shape}")
-    expected_t = (R.shape[0], 3) if batched else (3,)
-    if t.shape != expected_t:
-        raise ValueError(f"t_cam_obj_mm should be {expected_t} to match R_cam_obj {R.shape}, got {t.shape}")
-    Km = np.asarray(K, dtype=np.float64)
-    if Km.shape != (3, 3):
-        raise ValueError(f"K should be (3, 3), got {Km.shape}")
-    R3 = R.reshape(-1, 3, 3)
-    t3 = t.reshape(-1, 3)
-    p_cam = np.einsum("nij,kj->nki", R3, pts) + t3[:, None, :]  # (I, K, 3)
-    img = p_cam @ Km.T  # (I, K, 3)
-    z = p_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = img[..., :2] / img[..., 2:3]  # (I, K, 2)
-    uv[z <= 0] = np.nan
-    if batched:
-        return uv, z
-    return uv[0], z[0]
 
 
 def _pixel_indices(uv_px: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -182,7 +182,7 @@ def diameter(vertices_mm: np.ndarray, *, exact_up_to: int = 20_000) -> float:
         raise ValueError(f"vertices should be (N, 3) with N >= 2, got {pts.shape}")
 
     def extremes(p: np.ndarray) -> np.ndarray:
-        from kppaf_core.objects.quality import view_sphere
+        from kppaf_core.geometry import view_sphere
 
         dirs = view_sphere(512)  # the extremes along -d come with those along d
         idx = []

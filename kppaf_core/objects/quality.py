@@ -25,45 +25,13 @@ from typing import Sequence
 
 import numpy as np
 
+from kppaf_core.geometry import look_at, project_cam, view_sphere
+
 MIN_VIEWS = 200
 PNP_MIN = 4
 # YCB-Video's camera (the paper's dataset), 640 x 480.
 YCBV_K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])
 YCBV_HW = (480, 640)
-
-
-def view_sphere(n: int) -> np.ndarray:
-    """``(n, 3)`` unit directions spread evenly over the sphere (Fibonacci lattice), deterministic.
-
-    >>> d = view_sphere(200)
-    >>> d.shape, bool(np.allclose(np.linalg.norm(d, axis=1), 1.0)), bool(abs(d.mean(axis=0)).max() < 0.01)
-    ((200, 3), True, True)
-    """
-    if n < 1:
-        raise ValueError(f"n should be >= 1, got {n}")
-    i = np.arange(n, dtype=np.float64) + 0.5
-    z = 1.0 - 2.0 * i / n
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = i * math.pi * (3.0 - math.sqrt(5.0))  # golden angle
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def look_at(cam_pos_obj: np.ndarray, target_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``R_cam_obj (3, 3)``, ``t_cam_obj (3,)`` of an OpenCV camera at ``cam_pos_obj`` looking at
-    ``target_obj`` (both ``(3,)`` in the object frame, mm), its image x axis as level as possible with the
-    object's z axis pointing up in the image."""
-    c = np.asarray(cam_pos_obj, dtype=np.float64).reshape(3)
-    z = np.asarray(target_obj, dtype=np.float64).reshape(3) - c
-    norm = float(np.linalg.norm(z))
-    if norm < 1e-12:
-        raise ValueError("the camera position and the target coincide")
-    z /= norm
-    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(z, up)  # image x: right when the object's up is the image's up (y down)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])  # rows: camera axes in the object frame
-    return R, -R @ c
 
 
 @dataclass(frozen=True)
@@ -224,9 +192,7 @@ def quality_report(
         cam = centre + distance_mm * d
         R, t = look_at(cam, centre)
         p_cam = xyz @ R.T + t  # (K, 3)
-        uv = p_cam @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = uv[:, :2] / uv[:, 2:3]
+        uv = project_cam(p_cam, K)
         inside = (p_cam[:, 2] > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
         rays = xyz - cam  # (K, 3): parameter 1 is the keypoint itself
         ray_idx, _tri, s = model.first_hits(cam, rays)

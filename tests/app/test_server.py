@@ -219,7 +219,7 @@ def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
 
 @pytest.mark.parametrize("shared", [True, False])
 def test_the_benchmark_mesh_has_100k_faces_with_or_without_shared(monkeypatch, tmp_path, shared):
-    from kppaf_app import bench
+    from kppaf_core.cli import bench_app as bench
 
     if not shared:
         monkeypatch.setattr(bench, "SHARED_CAN", tmp_path / "absent.obj")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from kppaf_core.inference import grouping as grouping_module
-from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, project, rotation, synthetic_maps
+from kppaf_core.geometry import project
+from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, rotation, synthetic_maps
 from kppaf_core.inference.grouping import GroupConfig, Instance, group, group_reference, heatmaps_only
 from kppaf_core.inference.peaks import PeakConfig, Peaks, find_peaks
 
@@ -17,7 +18,7 @@ IMAGE_HW = (480, 640)
 
 def _box_uv(t_mm, rotvec=(0.5, -0.4, 0.3)) -> np.ndarray:
     """``(8, 2)`` projected corners of the 120 x 80 x 60 mm demo box."""
-    return project(box_keypoints_mm(), rotation(rotvec), np.asarray(t_mm, float), K_CAM)
+    return project(box_keypoints_mm(), rotation(rotvec), np.asarray(t_mm, float), K_CAM)[0]
 
 
 def _decode(instances_uv, edges, cfg=GroupConfig(), **kw) -> list[Instance]:

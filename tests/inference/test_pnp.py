@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from kppaf_core.inference import pnp as pnp_module
-from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, noisy_scene, project, rotation, synthetic_maps
+from kppaf_core.geometry import project
+from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, noisy_scene, rotation, synthetic_maps
 from kppaf_core.inference.grouping import Instance, group
 from kppaf_core.inference.peaks import find_peaks
 from kppaf_core.inference.pnp import PnPConfig, PnPResult, solve_instances, solve_pnp
@@ -30,7 +31,7 @@ def _instance(uv: np.ndarray) -> Instance:
 @pytest.mark.parametrize("method", ["sqpnp", "epnp", "ap3p"])
 @pytest.mark.parametrize("refine", [True, False])
 def test_recovers_a_known_pose_noise_free(method, refine):
-    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)
+    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0]
     res = solve_pnp(uv, PTS, K_CAM, cfg=PnPConfig(method=method, refine=refine))
     assert isinstance(res, PnPResult)
     assert _rot_err_deg(res.R_cam_obj, R_TRUE) < 0.1
@@ -47,7 +48,7 @@ def test_noise_and_one_outlier():
     rot, trans = [], []
     for seed in range(20):
         rng = np.random.default_rng(seed)
-        uv = project(PTS, R_TRUE, T_TRUE, K_CAM) + rng.normal(0, 1.5, (8, 2))
+        uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0] + rng.normal(0, 1.5, (8, 2))
         bad = int(rng.integers(8))
         uv[bad] += [45.0, -35.0]
         res = solve_pnp(uv, PTS, K_CAM)
@@ -60,7 +61,7 @@ def test_noise_and_one_outlier():
     assert np.median(trans) < 10.0 and max(trans) < 30.0
     # Without RANSAC the outlier would pull the pose: plain least squares on all 8 points is worse.
     rng = np.random.default_rng(0)
-    uv = project(PTS, R_TRUE, T_TRUE, K_CAM) + rng.normal(0, 1.5, (8, 2))
+    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0] + rng.normal(0, 1.5, (8, 2))
     uv[3] += [45.0, -35.0]
     loose = solve_pnp(uv, PTS, K_CAM, cfg=PnPConfig(reproj_threshold_px=1000.0))
     tight = solve_pnp(uv, PTS, K_CAM)
@@ -69,14 +70,14 @@ def test_noise_and_one_outlier():
 
 
 def test_nan_keypoints_are_ignored_and_too_few_give_none():
-    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)
+    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0]
     uv[[1, 6]] = np.nan
     res = solve_pnp(uv, PTS, K_CAM)
     assert res is not None and res.inliers.tolist() == [True, False, True, True, True, True, False, True]
     assert np.linalg.norm(res.t_cam_obj_mm - T_TRUE) < 0.5
     uv[[0, 2, 3, 4]] = np.nan  # 2 finite points left
     assert solve_pnp(uv, PTS, K_CAM) is None
-    four = project(PTS, R_TRUE, T_TRUE, K_CAM)
+    four = project(PTS, R_TRUE, T_TRUE, K_CAM)[0]
     four[4:] = np.nan
     assert solve_pnp(four, PTS, K_CAM, cfg=PnPConfig(min_keypoints=5)) is None
     res4 = solve_pnp(four, PTS, K_CAM)
@@ -86,12 +87,12 @@ def test_nan_keypoints_are_ignored_and_too_few_give_none():
 def test_degenerate_input_gives_none_not_an_exception():
     assert solve_pnp(np.zeros((8, 2)), PTS, K_CAM) is None  # all points on one pixel
     assert solve_pnp(np.random.default_rng(0).uniform(0, 640, (8, 2)), PTS, K_CAM) is None  # no consensus
-    assert solve_pnp(project(PTS, R_TRUE, T_TRUE, K_CAM), np.zeros((8, 3)), K_CAM) is None  # a point object
+    assert solve_pnp(project(PTS, R_TRUE, T_TRUE, K_CAM)[0], np.zeros((8, 3)), K_CAM) is None  # a point object
     assert solve_pnp(np.full((8, 2), np.inf), PTS, K_CAM) is None
 
 
 def test_input_checks():
-    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)
+    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0]
     with pytest.raises(ValueError, match=r"uv_px should be \(N, 2\), got shape \(8, 3\)"):
         solve_pnp(np.zeros((8, 3)), PTS, K_CAM)
     with pytest.raises(ValueError, match=r"pts_obj_mm should be \(N, 3\) = \(8, 3\), got shape \(7, 3\)"):
@@ -108,9 +109,9 @@ def test_input_checks():
 
 def test_solve_instances_all_and_best():
     rng = np.random.default_rng(1)
-    good = project(PTS, R_TRUE, T_TRUE, K_CAM) + rng.normal(0, 0.5, (8, 2))
+    good = project(PTS, R_TRUE, T_TRUE, K_CAM)[0] + rng.normal(0, 0.5, (8, 2))
     other_R, other_t = rotation([0.1, 0.2, -0.3]), np.array([-120.0, 30.0, 800.0])
-    worse = project(PTS, other_R, other_t, K_CAM) + rng.normal(0, 0.5, (8, 2))
+    worse = project(PTS, other_R, other_t, K_CAM)[0] + rng.normal(0, 0.5, (8, 2))
     worse[[2, 5]] += [[60.0, 40.0], [-50.0, 70.0]]  # two outliers: 6 inliers
     sparse = good.copy()
     sparse[:5] = np.nan  # 3 keypoints: no pose
@@ -122,14 +123,14 @@ def test_solve_instances_all_and_best():
     assert best[0] is instances[2]
     assert np.linalg.norm(best[1].t_cam_obj_mm - T_TRUE) < 5
     # Equal inliers: the lower reprojection error wins.
-    noisier = project(PTS, R_TRUE, T_TRUE, K_CAM) + rng.normal(0, 2.0, (8, 2))
+    noisier = project(PTS, R_TRUE, T_TRUE, K_CAM)[0] + rng.normal(0, 2.0, (8, 2))
     (best,) = solve_instances([_instance(noisier), _instance(good)], PTS, K_CAM, keep="best")
     assert best[0].uv_px is good
     assert solve_instances([], PTS, K_CAM, keep="best") == []
 
 
 def test_round_trip_maps_to_pose():
-    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)
+    uv = project(PTS, R_TRUE, T_TRUE, K_CAM)[0]
     heat, pafs = synthetic_maps([uv], PAPER_EDGES, (60, 80))
     (inst, res), = solve_instances(group(find_peaks(heat), pafs, PAPER_EDGES, 8, image_hw=(480, 640)), PTS,
                                    K_CAM, keep="best")

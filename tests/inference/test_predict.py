@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from kppaf_core.learning.config import DecodeConfig
-from kppaf_core.learning.dataset import apply_affine, letterbox
+from kppaf_core.geometry import apply_affine
+from kppaf_core.learning.dataset import letterbox
 from kppaf_core.inference.predict import Predictor, resample_maps, scaled_hw
 
 STRIDE = 8

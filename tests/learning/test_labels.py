@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from kppaf_core.cli.bench_labels import bench_input, bench_labels
+from kppaf_core.geometry import project
 from kppaf_core.learning.labels import (
     LabelConfig,
     keypoint_visibility,
     labels_from_poses,
     map_shape,
-    project,
     render_labels,
     render_labels_multi,
     render_labels_reference,

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from kppaf_core.objects.quality import MIN_VIEWS, look_at, pnp_jacobian, quality_report, view_sphere
+from kppaf_core.geometry import look_at, view_sphere
+from kppaf_core.objects.quality import MIN_VIEWS, pnp_jacobian, quality_report
 from kppaf_core.data.render import RenderModel
 
 

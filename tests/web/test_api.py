@@ -118,11 +118,11 @@ def test_frame_list_filters_and_sorts_failures_first(client):
 
 
 def test_overlay_geometry_uses_the_frames_exact_K(client, reference):
-    from kppaf_core.evaluation.overlay import box_corners
+    from kppaf_core.geometry import box_corners
     from kppaf_core.objects.mesh import load_mesh
 
     verts = load_mesh(reference["ds"].model_path(1), "mm").mesh.vertices
-    corners = box_corners(np.asarray(verts))
+    corners = box_corners(np.asarray(verts).min(axis=0), np.asarray(verts).max(axis=0))
     for fid in frame_ids(client):
         ov = client.get(f"/api/frames/{fid}/overlay").json()
         frame = frame_of(reference, fid)
