@@ -18,39 +18,13 @@ from typing import Iterable, Literal, Sequence
 import numpy as np
 
 from kppaf_core.evaluation import metrics as M
+from kppaf_core.evaluation.registry import AR_COLUMN, METRICS, average_recall, table_columns
+from kppaf_core.evaluation.scores import InstanceScore, ObjectModel
+
+__all__ = ["ObjectModel", "InstanceScore", "EvalResult", "object_models", "score_frame", "target_instances",
+           "evaluate_frames", "format_table", "curves_png", "write_report"]
 
 Convention = Literal["bop", "posecnn", "keypoints"]
-
-
-@dataclass(frozen=True)
-class ObjectModel:
-    """What scoring one object needs: dense model points, their KD-tree, diameter and symmetries."""
-
-    obj_id: int
-    pts_mm: np.ndarray  # (N, 3)
-    tree: object
-    diameter_mm: float
-    symmetries: np.ndarray  # (S, 4, 4) identity first
-    symmetric: bool
-    render_model: object | None = None  # render.RenderModel, for VSD
-
-
-@dataclass(frozen=True)
-class InstanceScore:
-    """One ground-truth instance and the estimate matched to it (errors inf when none was)."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    gt_id: int
-    matched: bool
-    add_mm: float
-    adds_mm: float
-    proj2d_px: float
-    mssd_mm: float
-    mspd_px: float
-    vsd: tuple[float, ...] | None = None  # VSD error per tau (vsd.VSD_TAU_FRACTIONS), None when not scored
-    est_index: int | None = None  # the matched estimate's index in the instances given to score_frame
 
 
 @dataclass
@@ -62,41 +36,28 @@ class EvalResult:
     timings_ms: list[dict] = field(default_factory=list)
 
     def table(self) -> dict[str, dict[str, float]]:
-        """Per object (by obj_id, plus ``mean``): ``ADD``, ``ADD-S``, ``2D`` AuC in percent, ``MSSD`` and
-        ``MSPD`` recall, and the instance count ``n``."""
+        """Per object (by obj_id, plus ``mean``): each registry metric's value under its ``column``
+        (``ADD``, ``ADD-S``, ``2D`` AuC in percent, ``MSSD``, ``MSPD``, ``VSD`` recall), the instance count
+        ``n`` and BOP's ``AR``. MSPD uses the median image width (640 when none was recorded)."""
         out: dict[str, dict[str, float]] = {}
         width = int(np.median(self.image_widths)) if self.image_widths else 640
         for oid in sorted({s.obj_id for s in self.scores}):
             rows = [s for s in self.scores if s.obj_id == oid]
             model = self.models[oid]
-            add = np.array([s.adds_mm if model.symmetric else s.add_mm for s in rows])
-            vsd_rows = [s.vsd for s in rows]
-            entry_vsd = float("nan")
-            if vsd_rows and all(v is not None for v in vsd_rows):
-                from kppaf_core.evaluation.vsd import bop_recall_vsd
-
-                entry_vsd = bop_recall_vsd(np.array(vsd_rows, dtype=np.float64))
-            out[str(oid)] = {
-                "ADD": M.auc_posecnn(add, M.ADD_AUC_MAX_MM),
-                "ADD-S": M.auc_posecnn(np.array([s.adds_mm for s in rows]), M.ADD_AUC_MAX_MM),
-                "2D": M.auc_posecnn(np.array([s.proj2d_px for s in rows]), M.PROJ_AUC_MAX_PX),
-                "MSSD": M.bop_recall_mssd(np.array([s.mssd_mm for s in rows]), model.diameter_mm),
-                "MSPD": M.bop_recall_mspd(np.array([s.mspd_px for s in rows]), width),
-                "VSD": entry_vsd,
-                "n": len(rows),
-            }
-            e = out[str(oid)]
-            e["AR"] = float(np.mean([e["VSD"], e["MSSD"], e["MSPD"]])) if math.isfinite(entry_vsd) else float("nan")
+            entry: dict[str, float] = {m.column: m.aggregate(m.errors(rows, model), model, width) for m in METRICS}
+            entry["n"] = len(rows)
+            entry[AR_COLUMN] = average_recall(entry)
+            out[str(oid)] = entry
         if out:
-            keys = ("ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "AR")
-            out["mean"] = {k: float(np.mean([v[k] for v in out.values()])) for k in keys}
+            out["mean"] = {k: float(np.mean([v[k] for v in out.values()])) for k in table_columns()}
             out["mean"]["n"] = sum(v["n"] for k, v in out.items() if k != "mean")
         return out
 
     def summary(self) -> dict[str, float]:
-        """The mean AuCs (ADD, ADD-S, 2D) over objects; empty when nothing was scored."""
+        """The mean AuCs (ADD, ADD-S, 2D: the registry's ``"auc"`` metrics) over objects; empty when nothing
+        was scored."""
         t = self.table()
-        return {k: t["mean"][k] for k in ("ADD", "ADD-S", "2D")} if t else {}
+        return {m.column: t["mean"][m.column] for m in METRICS if m.kind == "auc"} if t else {}
 
 
 def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "keypoints",
@@ -172,7 +133,8 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
     0.1 visible. 0 scores every annotated instance (the YCB-Video toolbox's rule).
 
     With the frame's depth image and renderable models, VSD is scored too (the estimate and the ground
-    truth rendered alone, compared with the frame's depth as BOP 2019 does).
+    truth rendered alone, compared with the frame's depth as BOP 2019 does: all three as distances from the
+    optical centre, ``vsd.depth_to_dist``).
     """
     from kppaf_core.data.bop import PoseResult
 
@@ -227,12 +189,15 @@ def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray |
     if depth_test_mm is None or model.render_model is None:
         return None
     from kppaf_core.data.render import render_depth
-    from kppaf_core.evaluation.vsd import VSD_DELTA_MM, vsd, vsd_taus
+    from kppaf_core.evaluation.vsd import VSD_DELTA_MM, depth_to_dist, vsd, vsd_taus
 
     hw = depth_test_mm.shape
     d_est = render_depth([(model.render_model, est.R_cam_obj, est.t_cam_obj_mm)], K, hw)
     d_gt = render_depth([(model.render_model, gt.R_cam_obj, gt.t_cam_obj_mm)], K, hw)
-    errors = vsd(d_est, d_gt, depth_test_mm, delta_mm=VSD_DELTA_MM, taus=vsd_taus(model.diameter_mm))
+    # BOP compares distances from the optical centre, not z-depths: off the image centre the two differ by
+    # sqrt(1 + x^2 + y^2), on both the tau test and the delta visibility test.
+    dist_est, dist_gt, dist_test = (depth_to_dist(d, K) for d in (d_est, d_gt, depth_test_mm))
+    errors = vsd(dist_est, dist_gt, dist_test, delta_mm=VSD_DELTA_MM, taus=vsd_taus(model.diameter_mm))
     return tuple(float(v) for v in errors)
 
 
@@ -263,10 +228,11 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
 
 
 def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int, str] | None = None) -> str:
-    """The paper's table as Markdown: one row per object, AuC columns per decoding mode."""
+    """The paper's table as Markdown: one row per object, the registry's AuC columns per decoding mode; then,
+    when recalls were scored, BOP's recalls and AR of the first mode (one place: ``registry.METRICS``)."""
     names = names or {}
     modes = list(tables)
-    cols = ["ADD", "ADD-S", "2D"]
+    cols = [m.column for m in METRICS if m.kind == "auc"]
     head = "| object | " + " | ".join(f"{c} ({m})" if len(modes) > 1 else c for m in modes for c in cols) + " | n |"
     sep = "|---|" + "---:|" * (len(modes) * len(cols) + 1)
     lines = [head, sep]
@@ -275,8 +241,9 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
         label = "**mean**" if key == "mean" else names.get(int(key), f"obj {key}")
         vals = " | ".join(f"{tables[m].get(key, {}).get(c, float('nan')):.1f}" for m in modes for c in cols)
         lines.append(f"| {label} | {vals} | {int(first[key]['n'])} |")
-    bop = ("VSD", "MSSD", "MSPD", "AR")
-    if any(math.isfinite(v.get("MSSD", float("nan"))) for v in first.values()):
+    recalls = [m.column for m in METRICS if m.kind == "recall"]
+    bop = recalls + [AR_COLUMN]
+    if any(math.isfinite(v.get(c, float("nan"))) for v in first.values() for c in recalls):
         lines += ["", f"BOP recalls ({modes[0]}):", "", "| object | " + " | ".join(bop) + " |",
                   "|---|" + "---:|" * len(bop)]
         for key in first:
@@ -288,13 +255,12 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
 
 
 def curves_png(result: EvalResult, path: Path, names: dict[int, str] | None = None) -> Path:
-    """Accuracy-threshold curves (ADD(-S) and ADD-S to 10 cm, 2D projection to 40 px), one line per object."""
+    """Accuracy-threshold curves of the registry's AuC metrics on their AuC ranges (ADD(-S) and ADD-S to
+    10 cm, 2D projection to 40 px), one panel per metric, one line per object."""
     import cv2
 
     names = names or {}
-    panels = [("ADD(-S) [mm]", M.ADD_AUC_MAX_MM, lambda s, m: s.adds_mm if m.symmetric else s.add_mm),
-              ("ADD-S [mm]", M.ADD_AUC_MAX_MM, lambda s, m: s.adds_mm),
-              ("2D projection [px]", M.PROJ_AUC_MAX_PX, lambda s, m: s.proj2d_px)]
+    panels = [(f"{m.name} [{m.unit}]", m.curve_max, m.error) for m in METRICS if m.kind == "auc"]
     pw, ph, pad = 360, 280, 50
     img = np.full((ph + 2 * pad, len(panels) * (pw + pad) + pad, 3), 255, np.uint8)
     colours = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
@@ -347,7 +313,10 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
             return [finite(x) for x in v]
         return v
 
-    doc = finite({"dataset": dataset_name, "split": split, "tables": tables,
+    # What each table column means, from the registry, so that the file explains itself.
+    described = [{"name": m.name, "column": m.column, "unit": m.unit, "kind": m.kind, "in_ar": m.in_ar,
+                  "description": m.description, "threshold": m.threshold_text} for m in METRICS]
+    doc = finite({"dataset": dataset_name, "split": split, "metrics": described, "tables": tables,
                   "instances": [asdict(s) for s in result.scores]})
     atomic_write_text(paths["json"], json.dumps(doc, indent=2) + "\n")
     write_results_csv(paths["csv"], result.estimates)

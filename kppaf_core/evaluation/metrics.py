@@ -65,6 +65,7 @@ __all__ = [
     "accuracy_curve",
     "recall",
     "mssd_thresholds",
+    "mspd_scale",
     "mspd_thresholds",
     "bop_recall_mssd",
     "bop_recall_mspd",
@@ -618,9 +619,27 @@ def mssd_thresholds(diameter: float) -> np.ndarray:
     return _positive(diameter, "diameter") * np.asarray(BOP_MSSD_FRACTIONS)
 
 
+def mspd_scale(image_width: float) -> float:
+    """``image_width / 640``: BOP's MSPD thresholds are set for 640 px wide images and grow with the width.
+
+    bop_toolkit (``scripts/eval_calc_scores.py``) multiplies the MSPD errors by ``640 / width`` before
+    comparing them with [5, ..., 50] px; multiplying the thresholds by ``width / 640`` instead is the same
+    test (``e * 640 / w < thr`` iff ``e < thr * w / 640``). A wider image means larger pixel errors for the
+    same pose error, so it is allowed larger thresholds.
+
+    >>> mspd_scale(1280)
+    2.0
+    """
+    return _positive(image_width, "image_width") / BOP_REFERENCE_WIDTH_PX
+
+
 def mspd_thresholds(image_width: float) -> np.ndarray:
-    """(10,) BOP's MSPD thresholds (px): [5, 10, ..., 50] * 640 / image_width."""
-    return np.asarray(BOP_MSPD_THRESHOLDS_PX) * (BOP_REFERENCE_WIDTH_PX / _positive(image_width, "image_width"))
+    """(10,) BOP's MSPD thresholds (px): [5, 10, ..., 50] * image_width / 640 (see :func:`mspd_scale`).
+
+    >>> mspd_thresholds(1280)[:3].tolist()
+    [10.0, 20.0, 30.0]
+    """
+    return np.asarray(BOP_MSPD_THRESHOLDS_PX) * mspd_scale(image_width)
 
 
 def bop_recall_mssd(errors: ArrayLike, diameter: float | ArrayLike) -> float:

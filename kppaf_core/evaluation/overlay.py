@@ -11,10 +11,12 @@ import numpy as np
 
 from kppaf_core.geometry import BOX_EDGES, box_corners, cell_to_px_affine, compose, invert, project_cam
 
-# One colour per instance (RGB), the ground truth in white.
+# One colour per instance (RGB), the ground truth in white, a pose's x, y, z axes in red, green, blue.
+# The inspection page draws with these too (sent in its /api/info).
 PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
            (70, 240, 240), (240, 50, 230)]
 GT_COLOUR = (255, 255, 255)
+AXIS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
 
 
 def heatmap_overlay(rgb: np.ndarray, heatmaps: np.ndarray, A_in_img: np.ndarray, *, stride: int,
@@ -78,7 +80,7 @@ def draw_pose(rgb: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, vert
     if axes:
         size = 0.5 * float(np.ptp(vertices_mm, axis=0).min())
         origin = np.array([0.0, 0, 0])
-        for i, c in enumerate([(255, 0, 0), (0, 255, 0), (0, 0, 255)]):
+        for i, c in enumerate(AXIS_COLOURS):
             ends = np.stack([origin, np.eye(3)[i] * size]) @ R.T + t
             p = project_cam(ends, K).round().astype(int)
             cv2.line(out, tuple(p[0]), tuple(p[1]), c, 1 if dashed else 2, cv2.LINE_AA)

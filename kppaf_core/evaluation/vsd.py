@@ -24,8 +24,9 @@ Definition implemented (per pixel p; X = rendered silhouette, ``depth > 0``):
 
 Depth (z) versus distance: the maps are compared as given. With z-depth maps (what a renderer and a depth
 camera give) the comparison is along z. bop_toolkit compares distances from the optical centre; to get
-that variant convert all three maps with :func:`depth_to_dist` first. The two differ only off the image
-centre, by the factor ``sqrt(1 + x^2 + y^2)`` of the normalised pixel coordinates, on both tau and delta.
+that variant convert all three maps with :func:`depth_to_dist` first, as ``evaluate`` (``kppaf eval``)
+does. The two differ only off the image centre, by the factor ``sqrt(1 + x^2 + y^2)`` of the normalised
+pixel coordinates, on both tau and delta.
 
 Recall thresholds are the decimal values 0.05, 0.10, ..., 0.50 (``i / 20``, the nearest doubles), and BOP
 counts ``error < threshold``: an error that equals a threshold fails. (``np.arange(0.05, 0.51, 0.05)``

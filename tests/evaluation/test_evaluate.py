@@ -159,3 +159,34 @@ def test_vsd_and_bop_ar_from_rendered_depth(tiny):
     result = EvalResult(scores=perfect + far, models=models, image_widths=[640])
     t = result.table()["1"]
     assert t["VSD"] == pytest.approx(0.5) and t["AR"] == pytest.approx(np.mean([t["VSD"], t["MSSD"], t["MSPD"]]))
+
+
+def test_vsd_compares_distances_from_the_optical_centre_as_bop(tiny):
+    """BOP's VSD converts the two renderings and the test depth to distances along the camera rays
+    (bop_toolkit's pose_error.vsd); near the corner of a wide-angle image a z-depth comparison differs."""
+    import dataclasses
+
+    from kppaf_core.data.render import render_depth
+    from kppaf_core.evaluation.vsd import depth_to_dist, vsd, vsd_taus
+
+    ds, frames = tiny
+    models = object_models(ds, [1], renderable=True)
+    frame = next(f for f in frames if any(i.obj_id == 1 for i in f.instances))
+    # 80 x 60 px with f = 30 px (a ~106 degree horizontal view); the box sits near the bottom-right corner,
+    # where a ray's distance is about 1.7 times its z.
+    K = np.array([[30.0, 0.0, 40.0], [0.0, 30.0, 30.0], [0.0, 0.0, 1.0]])
+    t_gt = np.array([330.0, 240.0, 300.0])
+    gt = dataclasses.replace(next(i for i in frame.instances if i.obj_id == 1), R_cam_obj=np.eye(3),
+                             t_cam_obj_mm=t_gt)
+    corner = dataclasses.replace(frame, K=K, instances=(gt,))
+    est = as_estimate(gt, (0.0, 0.0, 10.0))  # 10 mm further along z
+    model = models[1].render_model
+    d_gt = render_depth([(model, gt.R_cam_obj, t_gt)], K, (60, 80))
+    d_est = render_depth([(model, est.R_cam_obj, est.t_cam_obj_mm)], K, (60, 80))
+    taus = vsd_taus(models[1].diameter_mm)
+    along_rays = vsd(*(depth_to_dist(d, K) for d in (d_est, d_gt, d_gt)), taus=taus)
+    along_z = vsd(d_est, d_gt, d_gt, taus=taus)
+    assert np.abs(along_rays - along_z).max() > 0.2  # the case tells the two apart
+
+    (s,), _ = score_frame(corner, [est], models, depth_test_mm=d_gt)
+    np.testing.assert_allclose(s.vsd, along_rays)

@@ -479,18 +479,38 @@ def test_recall_is_strictly_below():
 def test_bop_thresholds_and_recalls():
     np.testing.assert_allclose(M.mssd_thresholds(200.0), np.arange(1, 11) * 10.0)
     np.testing.assert_allclose(M.mspd_thresholds(640), np.arange(1, 11) * 5.0)
-    np.testing.assert_allclose(M.mspd_thresholds(1280), np.arange(1, 11) * 2.5)
+    np.testing.assert_allclose(M.mspd_thresholds(1280), np.arange(1, 11) * 10.0)  # thresholds grow with width
+    np.testing.assert_allclose(M.mspd_thresholds(320), np.arange(1, 11) * 2.5)
     # diameter 100: thresholds 5..50 mm. 4 passes all 10, 12 passes 15..50 (8), 60 and NaN none.
     assert M.bop_recall_mssd([4.0, 12.0, 60.0, np.nan], 100.0) == pytest.approx(18 / 40)
     # per-target diameters: 4/100 passes all 10; 12/200 = 0.06 passes 0.10..0.50 (9).
     assert M.bop_recall_mssd([4.0, 12.0], [100.0, 200.0]) == pytest.approx(19 / 20)
-    # 640 px wide: 4 passes all, 12 passes 8 -> 0.9; 1280 px: thresholds 2.5i, 4 passes 9, 12 passes 6.
+    # 640 px wide: 4 passes all, 12 passes 8 -> 0.9; 1280 px: thresholds 10i, 4 passes all, 12 passes 9.
     assert M.bop_recall_mspd([4.0, 12.0], 640) == pytest.approx(0.9)
-    assert M.bop_recall_mspd([4.0, 12.0], 1280) == pytest.approx(15 / 20)
+    assert M.bop_recall_mspd([4.0, 12.0], 1280) == pytest.approx(19 / 20)
     with pytest.raises(ValueError, match="diameter"):
         M.bop_recall_mssd([1.0, 2.0], [1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="image_width"):
         M.bop_recall_mspd([1.0], 0)
+
+
+def bop_mspd_recall_reference(errors, image_width: float) -> float:
+    """AR_MSPD as bop_toolkit defines it (scripts/eval_calc_scores.py): each error is first normalised to a
+    640 px wide image, ``e * 640 / width``, then compared with the fixed thresholds 5, 10, ..., 50 px."""
+    normalised = np.asarray(errors, dtype=np.float64) * (640.0 / image_width)
+    return float(np.mean([np.mean(normalised < thr) for thr in range(5, 51, 5)]))
+
+
+def test_mspd_recall_scales_with_the_image_width_as_bop():
+    # At 1280 px an error of 15 px is 7.5 px at 640: it passes 10..50, 9 of 10 (the old rule gave 0.4).
+    assert bop_mspd_recall_reference([15.0], 1280) == pytest.approx(0.9)
+    assert M.bop_recall_mspd([15.0], 1280) == pytest.approx(0.9)
+    assert bop_mspd_recall_reference([15.0], 320) == pytest.approx(0.4)  # 30 px at 640: passes 35..50
+    assert M.bop_recall_mspd([15.0], 320) == pytest.approx(0.4)
+    rng = np.random.default_rng(3)
+    errors = rng.uniform(0.0, 120.0, size=200)
+    for width in (320, 640, 720, 1280, 1920):
+        assert M.bop_recall_mspd(errors, width) == pytest.approx(bop_mspd_recall_reference(errors, width))
 
 
 # --------------------------------------------------------------------------------------------------------
