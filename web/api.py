@@ -6,13 +6,15 @@ and edges by index; the only files served are the page's own (a fixed list), plo
 ``plotly.min.js``, and frame images the dataset lists, after checking that they resolve to a file under
 the dataset root. Every error is JSON: ``{"status": ..., "message": ...}``. Requests whose ``Host`` header
 is not in ``allowed_hosts`` are refused (a page on another site cannot reach a local server through DNS
-rebinding).
+rebinding), and so are requests whose ``Origin`` header names another site (``kppaf_core.hosts`` holds the
+rule).
 """
 
 from __future__ import annotations
 
 import html
 import logging
+import re
 from collections.abc import Sequence
 from contextlib import asynccontextmanager
 from importlib import resources
@@ -25,15 +27,17 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from starlette.datastructures import Headers, MutableHeaders
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from kppaf_core.hosts import LOOPBACK_HOSTS, host_allowed, origin_allowed
 from kppaf_web import schemas as S
-from kppaf_web.inspector import FRAME_ID_PATTERN, BadRequest, Forbidden, Inspector, NotFound, Unavailable
+from kppaf_web.errors import BadRequest, Forbidden, NotFound, Unavailable
+from kppaf_web.frames import FRAME_ID_PATTERN
+from kppaf_web.inspector import Inspector
 
 _LOG = logging.getLogger(__name__)
 
 STATIC = Path(__file__).resolve().parent / "static"
 _STATIC_TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8",
                  ".html": "text/html; charset=utf-8"}
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
 
 FrameId = Annotated[str, PathParam(pattern=FRAME_ID_PATTERN, max_length=100,
                                    description="A frame id from /api/frames, e.g. test-000001-000005.")]
@@ -47,6 +51,21 @@ _IMAGE = {200: {"content": {"image/png": {"schema": {"type": "string", "format":
                 "description": "The frame's image."}}
 _JPEG = {200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
                "description": "A JPEG image."}}
+
+
+# The page's files: static/ and its js/ folder (the page's ES modules), names in lower case.
+_STATIC_NAME = re.compile(r"^(?:js/)?[a-z0-9_]+\.(?:js|css|html)$")
+
+
+def static_files_of(folder: Path) -> dict[str, Path]:
+    """The files the page may load, by their name under ``/static/``: ``folder``'s own and those of its
+    ``js/`` folder, with a name of the served form and a known type; nothing else is served."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        name = path.relative_to(folder).as_posix()
+        if path.is_file() and not path.is_symlink() and _STATIC_NAME.match(name) and path.suffix in _STATIC_TYPES:
+            out[name] = path
+    return out
 
 
 def plotly_js() -> Path:
@@ -76,8 +95,9 @@ def _validation_message(exc: RequestValidationError) -> str:
 
 
 class _Guard:
-    """ASGI middleware: refuse requests for other ``Host`` names (JSON 400); add ``nosniff`` and a default
-    ``no-store`` to every response."""
+    """ASGI middleware: refuse requests for other ``Host`` names (JSON 400) and from other sites' pages
+    (an ``Origin`` that is not this server: JSON 403); add ``nosniff`` and a default ``no-store`` to every
+    response."""
 
     def __init__(self, app, hosts: set[str]) -> None:
         self.app = app
@@ -87,13 +107,17 @@ class _Guard:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        if "*" not in self.hosts:
-            host = Headers(scope=scope).get("host", "")
-            name = host.split("]")[0] + "]" if host.startswith("[") else host.rsplit(":", 1)[0]
-            if name.lower() not in self.hosts:
-                msg = f"host {host!r} not allowed: this server answers {sorted(self.hosts)} only"
-                await _error(400, msg)(scope, receive, send)
-                return
+        request_headers = Headers(scope=scope)
+        host = request_headers.get("host", "")
+        if not host_allowed(host, self.hosts):
+            msg = f"host {host!r} not allowed: this server answers {sorted(self.hosts)} only"
+            await _error(400, msg)(scope, receive, send)
+            return
+        origin = request_headers.get("origin")
+        if not origin_allowed(origin, host, self.hosts):
+            msg = f"origin {origin[:200]!r} not allowed: this server answers its own pages only"
+            await _error(403, msg)(scope, receive, send)
+            return
 
         async def send_with_headers(message) -> None:
             if message["type"] == "http.response.start":
@@ -122,7 +146,7 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
         inspector = Inspector(dataset_root, checkpoints=checkpoints, results=results, **kwargs)
     insp = inspector
     index_html = (STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
-    static_files = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _STATIC_TYPES}
+    static_files = static_files_of(STATIC)
     plotly_path = plotly_js()
     hosts = {h.lower() for h in allowed_hosts}
 
@@ -169,9 +193,9 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
     def index() -> HTMLResponse:
         return HTMLResponse(index_html)
 
-    @app.get("/static/{name}", include_in_schema=False)
-    def static(name: Annotated[str, PathParam(pattern=r"^[a-z0-9_]+\.(js|css|html)$", max_length=64)]):
-        path = static_files.get(name)
+    @app.get("/static/{name:path}", include_in_schema=False)
+    def static(name: Annotated[str, PathParam(pattern=_STATIC_NAME.pattern, max_length=80)]):
+        path = static_files.get(name)  # a fixed list: the request's name never reaches the file system
         if path is None:
             raise NotFound(f"no static file {name!r}")
         return FileResponse(path, media_type=_STATIC_TYPES[path.suffix], headers={"Cache-Control": "no-cache"})

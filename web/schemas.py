@@ -14,7 +14,18 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from kppaf_core.config import DecodeConfig, knob_range, knob_values
+from kppaf_core.evaluation.registry import METRICS
+
 SCHEMA_VERSION = 1
+
+# The metrics of the registry that the page shows per instance (with a pass rule), and those with an
+# accuracy-threshold curve (the AuC metrics), in the registry's order.
+PER_INSTANCE_METRICS = tuple(m for m in METRICS if m.per_instance)
+CURVE_METRICS = tuple(m for m in METRICS if m.kind == "auc")
+PerInstanceMetric = Literal[tuple(m.name for m in PER_INSTANCE_METRICS)]  # type: ignore[valid-type]
+CurveMetric = Literal[tuple(m.name for m in CURVE_METRICS)]  # type: ignore[valid-type]
+MetricUnit = Literal[tuple(dict.fromkeys(m.unit for m in PER_INSTANCE_METRICS + CURVE_METRICS))]  # type: ignore[valid-type]
 
 Point = tuple[float, float]
 
@@ -30,17 +41,30 @@ class ErrorResponse(_Model):
     message: str
 
 
+_DECODE_DEFAULTS = knob_values(DecodeConfig())
+
+
+def _knob(name: str, description: str):
+    """A ``DecodeParams`` field for a decoder knob of ``kppaf_core.config.DECODE_KNOBS``: the library's
+    default and allowed range (the config dataclass field's), finite values only."""
+    return Field(_DECODE_DEFAULTS[name], **knob_range(name).pydantic_kwargs(), allow_inf_nan=False,
+                 description=description)
+
+
 class DecodeParams(_Model):
     """Decoder settings of the decode debugger: grouping and PnP re-run on the cached network output."""
 
-    peak_threshold: float = Field(0.1, ge=0.0, le=1.0, description="Heatmap peaks strictly above this.")
-    paf_score_threshold: float = Field(
-        0.05, ge=-1.0, le=1.0, description="A PAF sample supports an edge when PAF . direction exceeds this.")
-    min_fraction: float = Field(
-        0.8, ge=0.0, le=1.0, description="Accept an edge when more than this fraction of its samples support it.")
-    min_keypoints: int = Field(4, ge=1, le=64, description="Drop instances with fewer keypoints.")
-    ransac_threshold_px: float = Field(
-        8.0, gt=0.0, le=1000.0, description="PnP-RANSAC inlier threshold, input pixels of the original image.")
+    # The numeric fields are the decoder knobs of kppaf_core.config.DECODE_KNOBS, under their names, with
+    # the config fields' defaults and ranges (tests/web/test_api.py checks that they stay the same set).
+
+    peak_threshold: float = _knob("peak_threshold", "Heatmap peaks strictly above this.")
+    paf_score_threshold: float = _knob(
+        "paf_score_threshold", "A PAF sample supports an edge when PAF . direction exceeds this.")
+    min_fraction: float = _knob(
+        "min_fraction", "Accept an edge when more than this fraction of its samples support it.")
+    min_keypoints: int = _knob("min_keypoints", "Drop instances with fewer keypoints.")
+    ransac_threshold_px: float = _knob(
+        "ransac_threshold_px", "PnP-RANSAC inlier threshold, input pixels of the original image.")
     mode: Literal["paf", "heatmaps"] | None = Field(
         None, description="paf: peaks grouped with the PAFs; heatmaps: global maximum per keypoint. None: the "
         "checkpoint's setting.")
@@ -78,6 +102,17 @@ class ObjectInfo(_Model):
     has_maps: bool = Field(description="A network predicts this object: heatmaps, PAFs and peaks exist.")
 
 
+RGB = tuple[int, int, int]
+
+
+class Colours(_Model):
+    """The colours of the page, those of ``kppaf_core.evaluation.overlay``'s images (RGB 0..255)."""
+
+    palette: list[RGB] = Field(description="Predicted instance i (and the i-th curve of a plot): palette[i % len].")
+    ground_truth: RGB
+    axes: list[RGB] = Field(description="A pose's x, y and z axes.")
+
+
 class Info(_Model):
     schema_version: int = SCHEMA_VERSION
     title: str
@@ -91,6 +126,7 @@ class Info(_Model):
     sliders: list[SliderSpec]
     thresholds: list[MetricThreshold]
     box_edges: list[tuple[int, int]] = Field(description="Corner pairs of PoseGeometry.box.")
+    colours: Colours
 
 
 class FrameSummary(_Model):
@@ -129,9 +165,10 @@ class PoseGeometry(_Model):
 
 
 class MetricValue(_Model):
-    name: Literal["ADD(-S)", "ADD-S", "2D", "MSSD", "MSPD"]
+    # One per-instance metric of the registry (kppaf_core.evaluation.registry): passed when value < threshold.
+    name: PerInstanceMetric
     value: float | None = Field(description="null: no estimate matched this ground truth.")
-    unit: Literal["mm", "px"]
+    unit: MetricUnit
     threshold: float
     passed: bool
 
@@ -220,8 +257,8 @@ class Curve(_Model):
 
 
 class CurvePanel(_Model):
-    metric: Literal["ADD(-S)", "ADD-S", "2D"]
-    unit: Literal["mm", "px"]
+    metric: CurveMetric
+    unit: MetricUnit
     max_threshold: float
     curves: list[Curve]
 

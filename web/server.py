@@ -7,29 +7,12 @@ once, and the URL printed is the one being served.
 
 from __future__ import annotations
 
-import ipaddress
 import socket
 import threading
 import time
 from collections.abc import Callable
 
 from fastapi import FastAPI
-
-from kppaf_web.api import LOOPBACK_HOSTS
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def allowed_hosts_for(host: str) -> tuple[str, ...]:
-    """``Host`` names to accept when bound to ``host``: the loopback names, or any for a public address."""
-    return LOOPBACK_HOSTS if is_loopback(host) else ("*",)
 
 
 def bind(host: str, port: int) -> socket.socket:

@@ -207,7 +207,8 @@ def test_decode_reruns_grouping_and_pnp_on_the_cached_maps(client, server):
     same = client.post(f"/api/frames/{fid}/decode", json=info["decode"]).json()
     assert same["instances"] == default["instances"] and same["peaks"] == default["peaks"]
 
-    high = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": 1.0}).json()
+    top = next(s for s in info["sliders"] if s["name"] == "peak_threshold")["max"]  # 0.99: below 1, the range's open end
+    high = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": top}).json()
     assert high["instances"] == [] and all(p["xy"] == [] for p in high["peaks"])
     low = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": 0.02}).json()
     assert sum(len(p["xy"]) for p in low["peaks"]) > sum(len(p["xy"]) for p in default["peaks"])
@@ -261,6 +262,41 @@ def test_images_are_the_dataset_files(client, reference):
         assert Image.open(io.BytesIO(t.content)).size == (160, 120)
 
 
+def test_page_modules_are_served_as_javascript(client):
+    """index.html loads the entry module; every ES module it imports (static/js/) is served with a
+    JavaScript type (browsers refuse module scripts of any other) and nothing else of the package is."""
+    from kppaf_web.api import STATIC
+
+    page = client.get("/").text
+    assert '<script type="module" src="/static/app.js"></script>' in page
+    modules = sorted(p.name for p in (STATIC / "js").glob("*.js"))
+    assert {"main.js", "state.js", "api.js", "heatmap.js", "paf.js", "peaks.js", "skeleton.js", "pose.js",
+            "ground_truth.js", "metrics.js", "timings.js"} <= set(modules)
+    imported = set()
+    for name in ["app.js"] + [f"js/{m}" for m in modules]:
+        r = client.get(f"/static/{name}")
+        assert r.status_code == 200 and r.headers["content-type"] == "text/javascript; charset=utf-8", name
+        assert r.headers["x-content-type-options"] == "nosniff"
+        imported |= {m for m in re.findall(r'from "\./([a-z_]+\.js)"|import "\./js/([a-z_]+\.js)"', r.text)
+                     for m in m if m}
+    assert imported == set(modules)  # every module is used, and every import is served
+
+
+def test_colours_come_from_the_overlay_module(client):
+    """One palette for the overlay images and the page: /api/info carries kppaf_core's, the JS has none."""
+    from kppaf_core.evaluation.overlay import AXIS_COLOURS, GT_COLOUR, PALETTE
+    from kppaf_web.api import STATIC
+
+    colours = client.get("/api/info").json()["colours"]
+    assert colours["palette"] == [list(c) for c in PALETTE] and colours["ground_truth"] == list(GT_COLOUR)
+    assert colours["axes"] == [list(c) for c in AXIS_COLOURS]
+    for path in [STATIC / "app.js", *(STATIC / "js").glob("*.js")]:
+        text = path.read_text()
+        for c in [*PALETTE, *AXIS_COLOURS]:
+            assert not re.search(r"\[\s*%d\s*,\s*%d\s*,\s*%d\s*\]" % c, text), (path.name, c)
+        assert "PALETTE" not in text and "#3080ff" not in text, path.name
+
+
 def test_openapi_schema_lists_every_endpoint(client):
     schema = client.get("/openapi.json").json()
     paths = schema["paths"]
@@ -295,6 +331,10 @@ TRAVERSALS = [
     "/static/%2e%2e/api.py",
     "/static/..%2Fapi.py",
     "/static/app.js/../../api.py",
+    "/static/js/../../api.py",
+    "/static/js/%2e%2e/%2e%2e/api.py",
+    "/static/js/..%2F..%2Finspector.py",
+    "/static/js/../../../kppaf_core/hosts.py",
     "/api/frames/../../../etc/passwd/image",
     "/api/frames/..%2F..%2F..%2Fetc%2Fpasswd/image",
     "/api/frames/%2e%2e%2f%2e%2e%2fetc%2fpasswd/image",
@@ -332,6 +372,8 @@ MALFORMED = [
     ("/api/frames/train-000000-000000/paf?obj_id=1&edge=-3", 422),
     ("/api/frames?sort=worst", 422), ("/api/frames?limit=0", 422), ("/api/frames?offset=-5", 422),
     ("/static/secret.txt", 422), ("/static/missing.js", 404), ("/api/nothing", 404),
+    ("/static/js/missing.js", 404), ("/static/js/main.py", 422), ("/static/JS/main.js", 422),
+    ("/static/css/style.css", 422), ("/static/js/sub/main.js", 422),
 ]
 
 
@@ -344,6 +386,10 @@ def test_malformed_ids_and_queries_are_rejected_with_json(server, path, status):
 
 
 @pytest.mark.parametrize("body,status", [
+    # A peak must be strictly above the threshold and heatmap labels are at most 1: the library's range of
+    # peaks.threshold is [0, 1), and the API's is the same (it allowed 1, which the decoder then refused).
+    ({"peak_threshold": 1.0}, 422), ({"paf_score_threshold": 1.0}, 422), ({"min_fraction": 1.0}, 422),
+    ({"ransac_threshold_px": "Infinity"}, 422), ({"min_keypoints": 2.5}, 422),
     ({"peak_threshold": 2.0}, 422), ({"peak_threshold": "NaN"}, 422), ({"min_keypoints": 0}, 422),
     ({"ransac_threshold_px": 0}, 422), ({"ransac_threshold_px": -1}, 422), ({"mode": "magic"}, 422),
     ({"path": "/etc/passwd"}, 422), ([], 422), ("not json", 422),
@@ -357,10 +403,65 @@ def test_bad_decode_settings_are_rejected(client, body, status):
     assert r.status_code == status and r.json()["message"].startswith("invalid request")
 
 
+def test_decode_settings_are_the_library_decoder_knobs():
+    """The API's decoder settings are the knobs of kppaf_core.config, with their defaults and ranges: the
+    schema, the sliders and the decoder agree on what is allowed."""
+    from kppaf_core.config import DECODE_KNOBS, DecodeConfig, knob_range, knob_values
+    from kppaf_web.decoding import apply_params, params_of, sliders
+    from kppaf_web.schemas import DecodeParams
+
+    schema = DecodeParams.model_json_schema()["properties"]
+    assert set(schema) == set(DECODE_KNOBS) | {"mode", "keep"}
+    names = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum", "lt": "exclusiveMaximum"}
+    for name in DECODE_KNOBS:
+        rng = knob_range(name)
+        bounds = {names[k]: v for k, v in rng.pydantic_kwargs().items()}
+        assert {k: schema[name][k] for k in names.values() if k in schema[name]} == bounds, name
+        assert schema[name]["default"] == knob_values(DecodeConfig())[name]
+    cfg = DecodeConfig()
+    for s in sliders(cfg, 8):  # every slider position is a valid setting
+        assert knob_range(s.name).contains(s.min) and knob_range(s.name).contains(s.max), s
+        lo, hi = DecodeParams(**{s.name: s.min}), DecodeParams(**{s.name: s.max})
+        assert knob_values(apply_params(cfg, lo))[s.name] == s.min
+        assert knob_values(apply_params(cfg, hi))[s.name] == s.max
+    custom = DecodeParams(peak_threshold=0.3, paf_score_threshold=-0.1, min_fraction=0.5, min_keypoints=6,
+                          ransac_threshold_px=12.0, mode="heatmaps", keep="best")
+    assert params_of(apply_params(cfg, custom)) == custom
+
+
 def test_other_host_names_are_refused(server):
     status, ctype, body = raw_get(server, "/api/info", headers={"Host": "attacker.example:80"})
     assert status == 400 and ctype.startswith("application/json") and b"not allowed" in body
     assert raw_get(server, "/api/info", headers={"Host": f"localhost:{server.port}"})[0] == 200
+
+
+@pytest.mark.parametrize("origin", [
+    "http://attacker.example", "https://attacker.example:{port}", "http://localhost.attacker.example:{port}",
+    "http://127.0.0.1:1", "null", "file://", "http://127.0.0.1:{port}@attacker.example", "not a url",
+])
+def test_requests_from_other_pages_are_refused(server, origin):
+    """A web page elsewhere (or on another local port) that makes the browser call this server is refused:
+    its Origin names another site. The page's own requests (module scripts, the decode POST) name this one."""
+    origin = origin.format(port=server.port)
+    for path in ("/api/info", "/", "/static/app.js"):
+        status, ctype, body = raw_get(server, path, headers={"Origin": origin})
+        assert status == 403 and ctype.startswith("application/json"), (path, status, body[:200])
+        assert b"not allowed" in body and json.loads(body)["status"] == 403
+    conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=30)
+    try:  # the decoder too: a POST from another page does not even reach it
+        conn.request("POST", "/api/frames/train-000000-000000/decode", body="{}",
+                     headers={"Origin": origin, "Content-Type": "application/json"})
+        r = conn.getresponse()
+        assert r.status == 403 and b"not allowed" in r.read()
+    finally:
+        conn.close()
+
+
+def test_requests_from_the_servers_own_pages_are_answered(server):
+    for name in ("127.0.0.1", "localhost"):
+        headers = {"Host": f"{name}:{server.port}", "Origin": f"http://{name}:{server.port}"}
+        assert raw_get(server, "/api/info", headers=headers)[0] == 200
+    assert raw_get(server, "/api/info")[0] == 200  # no Origin: not a cross-site request
 
 
 def test_binds_127_0_0_1_by_default(server):
@@ -397,10 +498,10 @@ def test_test_split_is_limited_to_the_bop19_targets(tmp_path):
     from dataset_factory import write_tiny_bop
 
     tiny = write_tiny_bop(tmp_path / "bop")  # its targets leave out scene 1 image 5
-    ids = [r.id for r in create_app(tiny.root).state.inspector._refs]
+    ids = [r.id for r in create_app(tiny.root).state.inspector.refs]
     assert "test-000001-000005" not in ids and "test-000001-000010" in ids
     (tiny.root / "test_targets_bop19.json").unlink()
-    assert "test-000001-000005" in [r.id for r in create_app(tiny.root).state.inspector._refs]
+    assert "test-000001-000005" in [r.id for r in create_app(tiny.root).state.inspector.refs]
 
 
 def test_ground_truth_only_session(tmp_path):

@@ -118,7 +118,8 @@ def test_every_overlay_toggles_and_the_decoder_redraws(page, page_server):
     page.keyboard.press("End")
     page.wait_for_function(f"() => window.kppaf.renders > {n} && window.kppaf.busy === 0 && "
                            "window.kppaf.state.prediction.instances.length === 0", timeout=TIMEOUT_MS)
-    assert page.input_value("#slider-peak_threshold") == "1"
+    # The slider ends one step below 1: peaks.threshold's range is [0, 1) (a peak must lie above it).
+    assert page.input_value("#slider-peak_threshold") == "0.99"
     assert canvas_hash(page) != before
     page.screenshot(path=str(artifact_path("inspect_slider_max.png")))
     # Back step by step with the keyboard: each step re-decodes and redraws; the last ones bring the box back.

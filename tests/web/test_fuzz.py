@@ -27,7 +27,7 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 @pytest.fixture(scope="module")
 def fuzz_server(tmp_path_factory):
     with scored_box_server(tmp_path_factory) as (srv, app):
-        srv.frame_id = app.state.inspector._refs[1].id
+        srv.frame_id = app.state.inspector.refs[1].id
         yield srv
 
 

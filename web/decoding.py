@@ -1,0 +1,115 @@
+"""Decoding for the page: ``kppaf_core.inference.predict.decode`` re-run on a frame's cached network maps,
+with the checkpoints' decoder settings or the decode debugger's (``DecodeParams``), plus the peaks drawn.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from kppaf_core.config import DECODE_KNOBS, knob_range, knob_values, with_knobs
+from kppaf_core.geometry import apply_affine, invert
+from kppaf_web import schemas as S
+from kppaf_web.map_cache import Maps
+
+
+def params_of(cfg) -> S.DecodeParams:
+    """The decode debugger's view of a ``DecodeConfig``: its knobs (``DECODE_KNOBS``), mode and keep."""
+    return S.DecodeParams(**knob_values(cfg), mode=cfg.mode, keep=cfg.keep)
+
+
+def apply_params(cfg, p: S.DecodeParams):
+    """A ``DecodeConfig`` with the debugger's settings (``mode``/``keep`` None: unchanged)."""
+    cfg = dataclasses.replace(cfg, mode=p.mode or cfg.mode, keep=p.keep or cfg.keep)
+    return with_knobs(cfg, **{name: getattr(p, name) for name in DECODE_KNOBS})
+
+
+# How each knob's slider looks: label and step. Its extent is the knob's range (``knob_range``), one step
+# inside an open end. An unbounded top stops at ``_SLIDER_TOP`` (for ``min_keypoints``: the most keypoints of
+# any object). A knob missing here gets its name as label and a hundredth of its extent as step.
+_LOOK: dict[str, tuple[str, float]] = {
+    "peak_threshold": ("peak threshold", 0.01),
+    "paf_score_threshold": ("PAF score threshold", 0.01),
+    "min_fraction": ("fraction of samples above it", 0.05),
+    "min_keypoints": ("minimum keypoints", 1),
+    "ransac_threshold_px": ("RANSAC threshold (px)", 0.5),
+}
+_SLIDER_TOP = {"ransac_threshold_px": 50.0}
+
+
+def sliders(cfg, max_keypoints: int) -> list[S.SliderSpec]:
+    """The decode debugger's sliders, one per knob of ``DECODE_KNOBS``, at the values of ``cfg``;
+    ``max_keypoints``: the most keypoints of any object (the top of the minimum-keypoints slider)."""
+    values = knob_values(cfg)
+    out = []
+    for name in DECODE_KNOBS:
+        rng = knob_range(name)
+        if name == "min_keypoints":
+            top = float(max(max_keypoints, 4))
+        elif rng.hi is None:
+            top = _SLIDER_TOP.get(name, 10.0 * max(1.0, abs(float(values[name]))))
+        else:
+            top = float(rng.hi)
+        bottom = float(rng.lo) if rng.lo is not None else -top
+        label, step = _LOOK.get(name, (name, (top - bottom) / 100.0))
+        lo = bottom + step if rng.lo_open else bottom
+        hi = top - step if (rng.hi is not None and rng.hi_open) else top
+        out.append(S.SliderSpec(name=name, label=label, min=_round(lo, step), max=_round(hi, step), step=step,
+                                value=float(values[name])))
+    return out
+
+
+def _round(x: float, step: float) -> float:
+    """``x`` without the float noise of ``a - step`` (0.99, not 0.9900000000000001)."""
+    return round(x, max(0, 1 - math.floor(math.log10(step)))) if step > 0 else x
+
+
+def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, params: S.DecodeParams | None,
+                ) -> tuple[list, list[S.PeakList], dict[str, float]]:
+    """Grouping and PnP of every network on its maps of one frame.
+
+    Args:
+        nets: the session's networks (``web.networks.Net``), ``maps`` in the same order.
+        K: ``(3, 3)`` the frame's intrinsics.
+        params: the debugger's settings; None: each checkpoint's own.
+    Returns:
+        (``kppaf_core.inference.predict.PredictedInstance`` list, the peaks of every object in image pixels,
+        timings in ms: the network's as cached, then peaks_grouping, pnp and total).
+    """
+    from kppaf_core.inference.peaks import find_peaks
+    from kppaf_core.inference.predict import decode
+
+    instances, peaks = [], []
+    timings = {"preprocess": 0.0, "network": 0.0, "peaks_grouping": 0.0, "pnp": 0.0}
+    for net, m in zip(nets, maps):
+        p = net.predictor
+        cfg = p.decode_cfg if params is None else apply_params(p.decode_cfg, params)
+        hm, pf = m.heatmaps, m.pafs
+        found, t = decode(hm, pf, p.objects, K, A_in_img=m.A, input_hw=p.input_hw, cfg=cfg)
+        instances.extend(found)
+        for key in ("preprocess", "network"):
+            timings[key] += m.timings_ms.get(key, 0.0)
+        for key in ("peaks_grouping", "pnp"):
+            timings[key] += t[key]
+        A_img_in = invert(m.A)
+        for oid, (hs, _) in net.slices.items():
+            pk = find_peaks(hm[hs], cfg=cfg.peaks)
+            uv = apply_affine(A_img_in, pk.uv_px) if len(pk) else np.zeros((0, 2))
+            peaks.append(S.PeakList(obj_id=oid, keypoint=pk.kp.tolist(), xy=[(float(x), float(y)) for x, y in uv],
+                                    score=[float(s) for s in pk.score]))
+    timings["total"] = sum(timings.values())
+    return instances, peaks, timings
+
+
+def results_instances(rows: Sequence) -> tuple[list, dict[str, float]]:
+    """A results CSV's rows of one frame (``kppaf_core.data.bop.PoseResult``) as predicted instances with
+    poses only, and the frame's time (ms) when the CSV gives one."""
+    from kppaf_core.inference.predict import PredictedInstance
+
+    out = [PredictedInstance(r.obj_id, np.zeros((0, 2)), np.zeros(0), r.score, r.R, r.t_mm, np.zeros(0, bool),
+                             float("nan")) for r in rows]
+    times = [r.time_s for r in rows if r.time_s >= 0]
+    return out, ({"total": times[0] * 1e3} if times else {})

@@ -1,0 +1,68 @@
+// Start-up: read /api/info, build the controls, wire the events, load the frame list and the summary.
+
+import { getJSON, tracked } from "./api.js";
+import { setColours } from "./colours.js";
+import { buildSliders } from "./decoder.js";
+import { loadFrames, onKey } from "./frames.js";
+import { showThresholds } from "./metrics.js";
+import { $, S, el, setStatus } from "./state.js";
+import { loadSummary } from "./summary.js";
+import { refreshMaps, render, renderPanels } from "./view.js";
+
+function buildChannelSelects() {
+  const heat = $("heatmap-channel");
+  const paf = $("paf-edge");
+  heat.append(el("option", { value: "max" }, "maximum over all keypoints"));
+  paf.append(el("option", { value: "all" }, "all edges"));
+  for (const o of S.info.objects) {
+    if (!o.has_maps) continue;
+    heat.append(el("option", { value: `${o.obj_id}:max` }, `${o.name}: maximum`));
+    o.keypoint_names.forEach((name, k) => heat.append(el("option", { value: `${o.obj_id}:${k}` }, `${o.name}: ${k} ${name}`)));
+    paf.append(el("option", { value: `${o.obj_id}:all` }, `${o.name}: all edges`));
+    o.edges.forEach(([a, b], e) => paf.append(el("option", { value: `${o.obj_id}:${e}` }, `${o.name}: edge ${e} (${a}-${b})`)));
+  }
+}
+
+async function poll() {
+  if (!S.info || S.info.source === "ground_truth") return;
+  if (S.scored === S.numFrames && S.summaryDone) return;
+  await loadFrames();
+  await loadSummary();
+}
+
+async function init() {
+  try {
+    S.info = await tracked(getJSON("/api/info"));
+  } catch (e) {
+    setStatus(String(e.message), true);
+    return;
+  }
+  const info = S.info;
+  setColours(info.colours);
+  for (const o of info.objects) S.objects[o.obj_id] = o;
+  $("dataset").textContent = `${info.dataset}: ${info.num_frames} frames (${info.splits.join(", ")}), ` +
+    (info.source === "checkpoints" ? "predictions of the checkpoints" :
+      info.source === "results" ? "poses from a results CSV" : "ground truth only");
+  if (!info.has_maps) document.body.classList.add("no-maps");
+  const filter = $("obj-filter");
+  for (const o of info.objects) filter.append(el("option", { value: String(o.obj_id) }, `${o.name} (${o.obj_id})`));
+  buildChannelSelects();
+  buildSliders();
+  showThresholds();
+  for (const id of ["layer-heatmap", "heatmap-channel", "layer-paf", "paf-style", "paf-edge"]) {
+    $(id).addEventListener("change", () => refreshMaps());
+  }
+  for (const id of ["layer-peaks", "layer-skeleton", "layer-pose", "pose-contour", "pose-box", "pose-axes",
+    "layer-gt", "layer-metrics", "layer-timings"]) {
+    $(id).addEventListener("change", () => { render(); renderPanels(); });
+  }
+  filter.addEventListener("change", () => loadFrames());
+  $("sort").addEventListener("change", () => loadFrames());
+  document.addEventListener("keydown", onKey);
+  window.addEventListener("resize", () => { S.heat.key = null; refreshMaps(); });
+  await loadFrames();
+  await loadSummary();
+  setInterval(poll, 2000);
+}
+
+window.addEventListener("DOMContentLoaded", init);

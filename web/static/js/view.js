@@ -1,0 +1,56 @@
+// The canvas: the frame's image and the overlay layers drawn on it in order, and the panels beside it.
+
+import { imageTransform } from "./canvas.js";
+import { drawGroundTruth } from "./ground_truth.js";
+import { drawHeatmap, loadHeatmap } from "./heatmap.js";
+import { drawMetricLabels, renderMetricsTable } from "./metrics.js";
+import { drawPaf, loadPaf } from "./paf.js";
+import { drawPeaks } from "./peaks.js";
+import { drawInstancePose } from "./pose.js";
+import { drawSkeletons } from "./skeleton.js";
+import { $, S, hooks, setStatus } from "./state.js";
+import { drawTimings, renderTimingsTable } from "./timings.js";
+
+export function render() {
+  const cv = $("view");
+  const ctx = cv.getContext("2d");
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.clearRect(0, 0, cv.width, cv.height);
+  if (!S.overlay || !S.image) return;
+  imageTransform(ctx);
+  ctx.imageSmoothingEnabled = S.scale < 2;
+  ctx.drawImage(S.image, -0.5, -0.5, S.overlay.width, S.overlay.height);
+  // Image-space layers (maps beneath, then ground truth, instances, peaks), then screen-space labels.
+  drawHeatmap(ctx);
+  drawPaf(ctx);
+  imageTransform(ctx);
+  drawGroundTruth(ctx);
+  for (const inst of S.prediction.instances) {
+    drawInstancePose(ctx, inst);
+    drawSkeletons(ctx, inst);
+  }
+  drawPeaks(ctx);
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  drawMetricLabels(ctx);
+  drawTimings(ctx);
+  hooks.renders += 1;
+  hooks.renderedAt = performance.now();
+}
+
+export function renderPanels() {
+  renderMetricsTable();
+  renderTimingsTable();
+}
+
+/** Load the network maps the map layers need for the current frame, then redraw. */
+export async function refreshMaps() {
+  if (!S.overlay) return;
+  const id = S.overlay.frame.id;
+  try {
+    await loadHeatmap(id);
+    if (!S.overlay || S.overlay.frame.id !== id) return;
+    await loadPaf(id);
+    if (!S.overlay || S.overlay.frame.id !== id) return;
+  } catch (e) { setStatus(e.message, true); }
+  render();
+}
