@@ -1,51 +1,35 @@
 """Saving, loading, exporting and autosaving the authoring state (files only, no viser).
 
+The file rules (atomic writes, the previous version kept as ``<name>.bak``, errors naming the file and
+every field) are ``keypoint_set``'s; this module only turns the editing state into keypoint-set data and
+back.
+
 - ``save_validated``: the keypoint set is validated first; an invalid set is refused with every problem
-  named. Writing goes through ``keypoint_set.save`` (atomic, the previous file kept as ``<name>.bak``).
+  named. Writing goes through ``keypoint_set.save``.
 - ``load_validated``: ``keypoint_set.load``, every problem named with its JSON path.
-- ``load_draft``: the file the autosave wrote while the set was still incomplete (fewer than 4 keypoints,
-  a graph not yet connected): well-formed, not yet valid. Format errors are still refused.
+- ``save_draft`` / ``load_draft``: ``keypoint_set.save_draft`` / ``load_draft``, for a set still incomplete
+  (fewer than 4 keypoints, a graph not yet connected): well-formed, not yet valid. Format errors are still
+  refused on loading.
 - :class:`Autosaver`: every edit is written to the file within ``delay_s`` (debounced, default 0.25 s),
-  valid or not, so that a closed tab or a killed server loses at most the last edit. A valid set is saved
-  with ``keypoint_set.save``; an incomplete one the same way (atomic, ``.bak`` kept) but without the
-  validation it cannot pass yet, and ``kppaf validate`` names what is missing.
+  valid or not, so that a closed tab or a killed server loses at most the last edit (``save_draft``), and
+  ``kppaf validate`` names what is missing.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
-import shutil
 import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from pydantic import Field, ValidationError, model_validator
-
+from kppaf_core.atomic import atomic_write_text
 from kppaf_core.objects import keypoint_set as kps
-from kppaf_core.atomic import atomic_open, atomic_write_text
 from kppaf_core.objects.mesh import LoadedMesh
 
 from kppaf_app.state import AuthoringState
 
 log = logging.getLogger(__name__)
-
-
-class _Draft(kps.KeypointSet):
-    """The keypoint-set format without the checks an incomplete set cannot pass yet (at least 4 keypoints,
-    a connected graph without duplicates); everything else (types, ranges, symmetries) is checked."""
-
-    keypoints: list[kps.Keypoint] = Field(min_length=0)
-
-    @model_validator(mode="after")
-    def _graph_is_valid(self) -> "_Draft":  # overrides the parent's check of the same name
-        k = len(self.keypoints)
-        for e, (a, b) in enumerate(self.edges):
-            for side, idx in enumerate((a, b)):
-                if not 0 <= idx < k:
-                    raise ValueError(f"edges[{e}][{side}]: keypoint index {idx} out of range ({k} keypoints)")
-        return self
 
 
 def mesh_ref(loaded: LoadedMesh, keypoint_file: Path | None) -> kps.MeshRef:
@@ -74,16 +58,8 @@ def save_draft(state: AuthoringState, path: Path | str, loaded: LoadedMesh) -> t
     Returns the path and the problems that keep it from being valid (empty when valid)."""
     path = Path(path)
     data = state.to_data(mesh_ref(loaded, path))
-    ks, problems = kps.validate_data(data)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if ks is not None:
-        kps.save(ks, path, touch=False)
-        return path, []
-    if path.exists():
-        with atomic_open(kps.backup_path(path), "wb") as f, open(path, "rb") as old:
-            shutil.copyfileobj(old, f)
-    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
-    return path, problems
+    return kps.save_draft(data, path)
 
 
 def load_validated(path: Path | str) -> kps.KeypointSet:
@@ -92,28 +68,10 @@ def load_validated(path: Path | str) -> kps.KeypointSet:
 
 
 def load_draft(path: Path | str) -> tuple[dict[str, Any], list[str]]:
-    """A keypoint-set file that may still be incomplete: its data and the problems that keep it from being
-    valid. Raises ``KeypointSetError`` when it is not even a well-formed draft (not JSON, wrong types ...)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise kps.KeypointSetError(path, ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise kps.KeypointSetError(path, [f"cannot read: {err}"]) from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise kps.KeypointSetError(path, [f"not valid JSON: {err.msg} at line {err.lineno} column {err.colno}"]) from None
-    ks, problems = kps.validate_data(data)
-    if ks is not None:
-        return ks.model_dump(mode="json"), []
-    try:
-        draft = _Draft.model_validate(data)
-    except ValidationError as err:
-        # Report the full list (with JSON paths) as validation found it.
-        raise kps.KeypointSetError(path, problems or [str(err)]) from None
-    return draft.model_dump(mode="json"), problems
+    """``keypoint_set.load_draft``: a keypoint-set file that may still be incomplete, its data and the
+    problems that keep it from being valid. Raises ``KeypointSetError`` when it is not even a well-formed
+    draft (not JSON, wrong types ...)."""
+    return kps.load_draft(path)
 
 
 def export_files(state: AuthoringState, loaded: LoadedMesh, folder: Path | str, stem: str) -> list[Path]:

@@ -3,7 +3,8 @@
 A virtual pinhole camera with an exact ``K`` (principal point included, which viser's own camera cannot
 express: the preview is rendered as an image, not by the browser) looks at the object; the object is
 rendered with the project's renderer, its keypoints are projected, and the heatmaps and PAFs are drawn
-exactly as training draws them (``labels_from_poses``, stride 8) and overlaid on the render.
+exactly as training draws them (``labels_from_poses``, stride 8; which keypoints are drawn is decided by
+``labels.label_visibility``, the rule ``PoseDataset`` uses) and overlaid on the render.
 
 Conventions: OpenCV camera, ``p_cam = R_cam_obj @ p_obj + t_cam_obj``, mm.
 """
@@ -16,13 +17,48 @@ from typing import Literal
 
 import numpy as np
 
+from kppaf_core.config import LabelConfig, field_range
 from kppaf_core.geometry import look_at, project
-from kppaf_core.learning.labels import LabelConfig, labels_from_poses
+from kppaf_core.learning.labels import keypoint_visibility, labels_from_poses
 from kppaf_core.objects.quality import YCBV_HW, YCBV_K
 from kppaf_core.data.render import Light, RenderModel, render
 
 Show = Literal["heatmaps + PAFs", "heatmaps", "PAFs", "image"]
 SHOW_OPTIONS: tuple[str, ...] = ("heatmaps + PAFs", "heatmaps", "PAFs", "image")
+
+
+@dataclass(frozen=True)
+class LabelSlider:
+    """A slider of the preview's label settings; ``field`` names the ``LabelConfig`` field it sets."""
+
+    field: str
+    label: str
+    min: float
+    max: float
+    step: float
+    value: float
+
+
+# How far each label slider reaches (LabelConfig field, label, low, high, step): a choice of the view only.
+# The allowed range is LabelConfig's own (field_range), which the reach must lie inside, and the initial
+# value is LabelConfig's default.
+_LABEL_SLIDERS = (("sigma_px", "sigma (px)", 1.0, 20.0, 0.5),
+                  ("paf_width_cells", "PAF width (cells)", 0.0, 4.0, 0.25))
+
+
+def label_sliders() -> dict[str, LabelSlider]:
+    """The label sliders of the preview, by ``LabelConfig`` field.
+
+    Raises:
+        ValueError: a slider reaches outside its field's range.
+    """
+    out = {}
+    for name, label, lo, hi, step in _LABEL_SLIDERS:
+        rng = field_range(LabelConfig, name)
+        if not (rng.contains(lo) and rng.contains(hi)):
+            raise ValueError(f"the {label!r} slider reaches [{lo:g}, {hi:g}], outside labels.{name} {rng.text()}")
+        out[name] = LabelSlider(name, label, lo, hi, step, float(getattr(LabelConfig(), name)))
+    return out
 
 
 @dataclass(frozen=True)
@@ -49,7 +85,7 @@ class CameraParams:
         """``(3, 3)`` intrinsics."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def check(self, stride: int = 8) -> None:
+    def check(self, stride: int = LabelConfig.stride) -> None:
         """Raise ``ValueError`` naming the bad field."""
         if self.width % stride or self.height % stride or self.width < stride or self.height < stride:
             raise ValueError(f"image size {self.width} x {self.height}: width and height must be positive "
@@ -132,7 +168,8 @@ def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.nd
         rgb, depth_mm: from :func:`render_view`; R, t, K: its camera.
         xyz_mm: ``(K, 3)`` keypoints; edges: ``(E, 2)`` keypoint indices.
         sigma_px, paf_width_cells: the label parameters (``LabelConfig``); stride 8.
-        drop_occluded: label as ``LabelConfig(occluded="drop")`` (occluded keypoints left out).
+        drop_occluded: label as ``LabelConfig(occluded="drop")`` (keypoints occluded or outside the image
+            left out, as training leaves them out).
     """
     from kppaf_core.evaluation.overlay import draw_skeleton
 
@@ -145,8 +182,7 @@ def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.nd
         heat, paf, vis = labels_from_poses(xyz, R[None], t[None], K, edges, image_hw=(h, w), cfg=cfg,
                                            depth_mm=depth_mm if drop_occluded else None)
         uv, z = project(xyz, R, t, K)
-        from kppaf_core.learning.labels import keypoint_visibility
-
+        # What the view shows, whether or not the labels drop the rest: in front, inside, not hidden.
         seen = keypoint_visibility(uv[None], z[None], (h, w), depth_mm=depth_mm, tol_mm=cfg.occlusion_tol_mm)[0]
     else:
         heat = np.zeros((1, h // cfg.stride, w // cfg.stride), np.float32)

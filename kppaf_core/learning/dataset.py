@@ -16,32 +16,9 @@ from typing import Sequence
 
 import numpy as np
 
+from kppaf_core.config import DataConfig, LabelConfig
 from kppaf_core.geometry import apply_affine, compose, project
-from kppaf_core.learning.labels import LabelConfig, keypoint_visibility, render_labels_multi
-
-
-@dataclass(frozen=True)
-class DataConfig:
-    """How frames become network inputs."""
-
-    input_hw: tuple[int, int] = (240, 320)
-    """Network input height and width in pixels (multiples of the stride)."""
-    augment: bool = True
-    """Random scale, rotation, translation and colour jitter on training frames."""
-    scale_range: tuple[float, float] = (0.8, 1.25)
-    """Random zoom factor range."""
-    rotate_deg: float = 25.0
-    """Largest random in-plane rotation, degrees."""
-    translate_frac: float = 0.1
-    """Largest random shift, as a fraction of the input size."""
-    brightness: float = 0.3
-    """Colour jitter: largest relative brightness change."""
-    contrast: float = 0.3
-    """Colour jitter: largest relative contrast change."""
-    saturation: float = 0.3
-    """Colour jitter: largest relative saturation change."""
-    min_visib_fract: float = 0.0
-    """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
+from kppaf_core.learning.labels import label_visibility, render_labels_multi
 
 
 @dataclass(frozen=True)
@@ -210,13 +187,16 @@ class PoseDataset:
         depth = None
         for spec in self.objects:
             uv, z, gt_ids = frame_keypoints(frame, spec, R_aug_cam=R_aug, min_visib_fract=self.data.min_visib_fract)
-            visible = np.isfinite(uv).all(axis=-1) & (z > 0)
-            if self.labels.occluded == "drop" and len(gt_ids):
-                if depth is None and frame.depth_path is not None and frame.depth_scale is not None:
+            masks = None
+            if self.labels.occluded == "drop":
+                # The occlusion evidence, read only when it is needed: the depth image (once per frame),
+                # else each instance's visible mask (none for a class without instances).
+                if depth is None and len(gt_ids) and frame.depth_path is not None and frame.depth_scale is not None:
                     depth = frame.load_depth_mm()
-                masks = None if depth is not None else [frame.load_mask_visib(g) for g in gt_ids]
-                visible &= keypoint_visibility(uv, z, (h, w), mask_visib=masks, depth_mm=depth,
-                                               tol_mm=self.labels.occlusion_tol_mm)
+                if depth is None:
+                    masks = [frame.load_mask_visib(g) for g in gt_ids]
+            # In the frame's pixels, before the letterbox and augmentation: the masks and depth are there.
+            visible = label_visibility(uv, z, (h, w), self.labels, mask_visib=masks, depth_mm=depth)
             uv_in = apply_affine(A, np.nan_to_num(uv))
             per_class.append((uv_in, visible, spec.edges))
         heatmaps, pafs = render_labels_multi(per_class, image_hw=(hi, wi), cfg=self.labels)

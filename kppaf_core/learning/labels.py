@@ -14,59 +14,28 @@ coordinates, as OpenCV). In map units a pixel position ``x`` sits at ``(x + 0.5)
   the segment's line lies between its ends), for every instance with both ends visible. Where instances
   overlap on a channel the vectors are averaged.
 
-``render_labels`` is the vectorised implementation; ``render_labels_reference`` is a per-cell loop written
-for clarity, which the tests hold it to. ``keypoint_visibility`` and ``labels_from_poses`` (with
-``geometry.project``) turn BOP poses (millimetres, OpenCV camera) into the keypoints the renderers take.
+``render_labels`` is the vectorised implementation; ``kppaf_core.reference.render_labels_reference`` is a
+per-cell loop written for clarity, which the tests hold it to. ``keypoint_visibility`` and ``labels_from_poses``
+(with ``geometry.project``) turn BOP poses (millimetres, OpenCV camera) into the keypoints the renderers take;
+``label_visibility`` decides which of them the labels draw, for training (``dataset.PoseDataset``) and for
+``labels_from_poses`` (the authoring app's preview) alike.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from kppaf_core.config import LabelConfig
 from kppaf_core.geometry import project
 
 # Cells exactly on the PAF band's border (e.g. an axis-aligned edge one cell away) are inside; the slack
-# keeps float32 rounding from dropping them, and both implementations use it.
+# keeps float32 rounding from dropping them, and both implementations (kppaf_core.reference) use it.
 _BAND_SLACK_CELLS = 1e-4
 # Edges shorter than this (in cells) have no direction and are skipped.
 _MIN_EDGE_CELLS = 1e-6
-
-
-@dataclass(frozen=True)
-class LabelConfig:
-    """How training labels are drawn (OpenPose / tensorboy defaults)."""
-
-    stride: int = 8
-    """Output stride of the network: one map cell per ``stride x stride`` input pixels."""
-    sigma_px: float = 7.0
-    """Standard deviation of each keypoint's Gaussian blob, in input pixels."""
-    exp_cut: float = 4.6052
-    """Heatmap values are 0 where the Gaussian's exponent d^2 / (2 sigma^2) exceeds this (ln 100: 1 %)."""
-    paf_width_cells: float = 1.0
-    """PAF vectors are set on every cell within this distance of the edge's segment (across it, and past
-    each end), in map cells."""
-    occluded: Literal["keep", "drop"] = "keep"
-    """Occluded keypoints: "keep" labels them anyway; "drop" leaves them (and their edges) out."""
-    occlusion_tol_mm: float = 10.0
-    """A keypoint counts as occluded where the depth image is closer than its depth by more than this."""
-
-    def __post_init__(self) -> None:
-        if int(self.stride) != self.stride or self.stride < 1:
-            raise ValueError(f"stride should be a positive integer, got {self.stride!r}")
-        if not self.sigma_px > 0:
-            raise ValueError(f"sigma_px should be > 0, got {self.sigma_px!r}")
-        if not self.exp_cut > 0:
-            raise ValueError(f"exp_cut should be > 0, got {self.exp_cut!r}")
-        if not self.paf_width_cells >= 0:
-            raise ValueError(f"paf_width_cells should be >= 0, got {self.paf_width_cells!r}")
-        if self.occluded not in ("keep", "drop"):
-            raise ValueError(f"occluded should be 'keep' or 'drop', got {self.occluded!r}")
-        if not self.occlusion_tol_mm >= 0:
-            raise ValueError(f"occlusion_tol_mm should be >= 0, got {self.occlusion_tol_mm!r}")
 
 
 def map_shape(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
@@ -310,76 +279,6 @@ def render_labels_multi(
     return _with_background(np.concatenate(keypoint_maps)), np.concatenate(pafs)
 
 
-# --- reference ----------------------------------------------------------------------------------------------
-
-
-def render_labels_reference(
-    uv_px: np.ndarray,
-    visible: np.ndarray,
-    edges: np.ndarray,
-    *,
-    image_hw: tuple[int, int],
-    cfg: LabelConfig = LabelConfig(),
-) -> tuple[np.ndarray, np.ndarray]:
-    """``render_labels`` written as a plain loop over cells, in float64, for the tests to compare against.
-
-    Same arguments and return values as ``render_labels``.
-    """
-    hm, wm = map_shape(image_hw, cfg.stride)
-    uv_arr, vis_arr, edges_arr = _check_class(uv_px, visible, edges)
-    n_inst, k = vis_arr.shape
-    # Plain Python numbers: a loop over numpy scalars would be ten times slower and no clearer.
-    uv_px, visible, edges = uv_arr.tolist(), vis_arr.tolist(), edges_arr.tolist()
-    s = cfg.stride
-    heat = np.zeros((k + 1, hm, wm))
-    for kp in range(k):
-        for i in range(hm):
-            for j in range(wm):
-                x = j * s + s / 2 - 0.5
-                y = i * s + s / 2 - 0.5
-                best = 0.0
-                for n in range(n_inst):
-                    if not visible[n][kp]:
-                        continue
-                    u, v = uv_px[n][kp]
-                    d2 = (x - u) ** 2 + (y - v) ** 2
-                    exponent = d2 / (2 * cfg.sigma_px**2)
-                    if exponent <= cfg.exp_cut:
-                        best = max(best, math.exp(-exponent))
-                heat[kp, i, j] = best
-    for i in range(hm):
-        for j in range(wm):
-            heat[k, i, j] = max(1.0 - max((heat[kp, i, j] for kp in range(k)), default=0.0), 0.0)
-
-    paf = np.zeros((2 * len(edges), hm, wm))
-    for e, (a, b) in enumerate(edges):
-        for i in range(hm):
-            for j in range(wm):
-                sum_x = sum_y = 0.0
-                count = 0
-                for n in range(n_inst):
-                    if not (visible[n][a] and visible[n][b]):
-                        continue
-                    ax, ay = ((c + 0.5) / s - 0.5 for c in uv_px[n][a])  # in map cells
-                    bx, by = ((c + 0.5) / s - 0.5 for c in uv_px[n][b])
-                    length = math.hypot(bx - ax, by - ay)
-                    if length <= _MIN_EDGE_CELLS:
-                        continue
-                    ux, uy = (bx - ax) / length, (by - ay) / length
-                    along = (j - ax) * ux + (i - ay) * uy  # projection of the cell onto the segment
-                    across = abs((j - ax) * uy - (i - ay) * ux)  # distance from the segment's line
-                    reach = cfg.paf_width_cells + _BAND_SLACK_CELLS  # the band also runs past each end
-                    on_segment = -reach <= along <= length + reach
-                    if on_segment and across <= cfg.paf_width_cells + _BAND_SLACK_CELLS:
-                        sum_x += ux
-                        sum_y += uy
-                        count += 1
-                if count:
-                    paf[2 * e, i, j] = sum_x / count
-                    paf[2 * e + 1, i, j] = sum_y / count
-    return heat.astype(np.float32), paf.astype(np.float32)
-
-
 # --- from poses ---------------------------------------------------------------------------------------------
 
 
@@ -472,6 +371,47 @@ def keypoint_visibility(
     return visible
 
 
+def label_visibility(
+    uv_px: np.ndarray,
+    z_mm: np.ndarray,
+    image_hw: tuple[int, int],
+    cfg: LabelConfig = LabelConfig(),
+    *,
+    mask_visib: Sequence[np.ndarray] | np.ndarray | None = None,
+    depth_mm: np.ndarray | None = None,
+) -> np.ndarray:
+    """Which keypoints the labels draw: ``(I, K) bool``. Training (``dataset.PoseDataset``) and
+    ``labels_from_poses`` (the authoring app's label preview) both decide with this, so that the preview
+    is what the network learns.
+
+    - ``cfg.occluded == "keep"``: every keypoint in front of the camera. One outside the image is drawn
+      too: the part of its blob and PAF segments that falls on the image.
+    - ``"drop"``: only what the image shows, the keypoints ``keypoint_visibility`` finds visible: in front
+      of the camera, inside the image, and not occluded according to ``mask_visib`` and/or ``depth_mm``
+      (tolerance ``cfg.occlusion_tol_mm``). One of the two is needed.
+
+    Args:
+        uv_px: ``(I, K, 2)`` projected keypoints in the image's pixels (NaN allowed behind the camera).
+        z_mm: ``(I, K)`` their camera depth, mm.
+        image_hw: ``(H, W)`` of the image the masks and the depth belong to.
+        mask_visib, depth_mm: as ``keypoint_visibility`` takes them; used only with ``"drop"``.
+    """
+    uv_px = np.asarray(uv_px, dtype=np.float64)
+    z_mm = np.asarray(z_mm, dtype=np.float64)
+    if uv_px.ndim != 3 or uv_px.shape[2] != 2:
+        raise ValueError(f"uv_px should be (I, K, 2), got {uv_px.shape}")
+    if z_mm.shape != uv_px.shape[:2]:
+        raise ValueError(f"z_mm should be (I, K) = {uv_px.shape[:2]}, got {z_mm.shape}")
+    with np.errstate(invalid="ignore"):
+        visible = np.isfinite(uv_px).all(axis=-1) & (z_mm > 0)
+    if cfg.occluded == "drop":
+        if mask_visib is None and depth_mm is None:
+            raise ValueError("occluded='drop' needs mask_visib or depth_mm to find occluded keypoints")
+        visible &= keypoint_visibility(uv_px, z_mm, image_hw, mask_visib=mask_visib, depth_mm=depth_mm,
+                                       tol_mm=cfg.occlusion_tol_mm)
+    return visible
+
+
 def labels_from_poses(
     pts_obj_mm: np.ndarray,
     R_cam_obj: np.ndarray,
@@ -486,10 +426,10 @@ def labels_from_poses(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Labels of one class's ``I`` instances from their poses.
 
-    Keypoints behind the camera are left out. Keypoints outside the image are kept (the part of their blob
-    and PAF segment that falls on the image is drawn). With ``cfg.occluded == "drop"``, keypoints inside the
-    image that ``keypoint_visibility`` finds occluded (``mask_visib`` and/or ``depth_mm``, tolerance
-    ``cfg.occlusion_tol_mm``) are left out too.
+    The keypoints drawn are those training draws, decided by ``label_visibility``: with
+    ``cfg.occluded == "keep"`` all in front of the camera (those outside the image draw the part of their
+    blob and PAF segments that falls on it); with ``"drop"`` only those in front, inside the image and not
+    occluded according to ``mask_visib`` and/or ``depth_mm``.
 
     Args:
         pts_obj_mm: ``(K, 3)`` keypoints in the object frame, mm.
@@ -503,13 +443,6 @@ def labels_from_poses(
     if R.ndim != 3:
         raise ValueError(f"R_cam_obj should be (I, 3, 3), got {R.shape}")
     uv, z = project(pts_obj_mm, R, t_cam_obj_mm, K)
-    visible = np.isfinite(uv).all(axis=-1) & (z > 0)
-    if cfg.occluded == "drop":
-        if mask_visib is None and depth_mm is None:
-            raise ValueError("occluded='drop' needs mask_visib or depth_mm to find occluded keypoints")
-        inside, _, _ = _pixel_indices(uv, (int(image_hw[0]), int(image_hw[1])))
-        seen = keypoint_visibility(uv, z, image_hw, mask_visib=mask_visib, depth_mm=depth_mm,
-                                   tol_mm=cfg.occlusion_tol_mm)
-        visible &= ~inside | seen
+    visible = label_visibility(uv, z, image_hw, cfg, mask_visib=mask_visib, depth_mm=depth_mm)
     heat, paf = render_labels(uv, visible, edges, image_hw=image_hw, cfg=cfg)
     return heat, paf, visible

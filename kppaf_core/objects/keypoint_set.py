@@ -8,7 +8,14 @@ not listed; ``symmetries_continuous``: ``{"axis", "offset"}``).
 
 Saving is atomic and keeps the previous version: ``save`` writes a temporary file in the same folder,
 copies the file it replaces to ``<name>.bak`` and renames the temporary file over the original, so a crash
-leaves either the old or the new file, never half of one.
+leaves either the old or the new file, never half of one. Reading names the file and every problem with its
+JSON path (``KeypointSetError``).
+
+Drafts: an editor saves a set while it is still being made (fewer than ``MIN_KEYPOINTS`` keypoints, a graph
+not yet connected). ``save_draft`` writes such data the same way (atomic, ``.bak`` kept) and returns what
+keeps it from being valid; ``load_draft`` reads it back, refusing only files that are not even well-formed
+(not JSON, wrong types, out-of-range values). ``load`` and ``kppaf validate`` still refuse a draft, naming
+what is missing.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -285,13 +292,25 @@ def validate_data(data: Any) -> tuple[KeypointSet | None, list[str]]:
     return None, problems
 
 
-def loads(text: str, path: Path | str | None = None) -> KeypointSet:
-    """Parse a keypoint set from JSON text; raise ``KeypointSetError`` listing every problem."""
+def _parse(text: str, path: Path | str | None) -> Any:
     try:
-        data = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as err:
         raise KeypointSetError(path, [f"not valid JSON: {err.msg} at line {err.lineno} column {err.colno}"]) from None
-    ks, problems = validate_data(data)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise KeypointSetError(path, ["file not found"]) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise KeypointSetError(path, [f"cannot read: {err}"]) from None
+
+
+def loads(text: str, path: Path | str | None = None) -> KeypointSet:
+    """Parse a keypoint set from JSON text; raise ``KeypointSetError`` listing every problem."""
+    ks, problems = validate_data(_parse(text, path))
     if ks is None:
         raise KeypointSetError(path, problems)
     return ks
@@ -300,17 +319,48 @@ def loads(text: str, path: Path | str | None = None) -> KeypointSet:
 def load(path: Path | str) -> KeypointSet:
     """Read and validate a keypoint-set JSON file."""
     path = Path(path)
+    return loads(_read(path), path)
+
+
+class _Draft(KeypointSet):
+    """The keypoint-set format without the checks an incomplete set cannot pass yet (at least 4 keypoints,
+    a connected graph without duplicates); everything else (types, ranges, symmetries) is checked."""
+
+    keypoints: list[Keypoint] = Field(min_length=0)
+
+    @model_validator(mode="after")
+    def _graph_is_valid(self) -> "_Draft":  # overrides the parent's check of the same name
+        k = len(self.keypoints)
+        for e, (a, b) in enumerate(self.edges):
+            for side, idx in enumerate((a, b)):
+                if not 0 <= idx < k:
+                    raise ValueError(f"edges[{e}][{side}]: keypoint index {idx} out of range ({k} keypoints)")
+        return self
+
+
+def load_draft(path: Path | str) -> tuple[dict[str, Any], list[str]]:
+    """A keypoint-set file that may still be incomplete (see ``save_draft``): its data (a dict) and the
+    problems that keep it from being valid (empty when it is valid). Raises ``KeypointSetError`` naming the
+    file when it is not even a well-formed draft (not JSON, wrong types, ...)."""
+    path = Path(path)
+    data = _parse(_read(path), path)
+    ks, problems = validate_data(data)
+    if ks is not None:
+        return ks.model_dump(mode="json"), []
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise KeypointSetError(path, ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise KeypointSetError(path, [f"cannot read: {err}"]) from None
-    return loads(text, path)
+        draft = _Draft.model_validate(data)
+    except ValidationError as err:
+        # Report the full list (with JSON paths) as validation found it.
+        raise KeypointSetError(path, problems or [str(err)]) from None
+    return draft.model_dump(mode="json"), problems
+
+
+def _dumps_data(data: Mapping[str, Any]) -> str:
+    return json.dumps(data, indent=2) + "\n"
 
 
 def dumps(ks: KeypointSet) -> str:
-    return json.dumps(ks.model_dump(mode="json"), indent=2) + "\n"
+    return _dumps_data(ks.model_dump(mode="json"))
 
 
 def backup_path(path: Path | str) -> Path:
@@ -327,13 +377,33 @@ def save(ks: KeypointSet, path: Path | str, *, touch: bool = True) -> Path:
     path = Path(path)
     if touch:
         ks = ks.replace(provenance=ks.provenance.model_copy(update={"modified": now()}))
-    text = dumps(ks)
+    _replace_keeping_backup(path, dumps(ks))
+    return path
+
+
+def save_draft(data: Mapping[str, Any], path: Path | str) -> tuple[Path, list[str]]:
+    """Save keypoint-set data that may not be valid yet (an editor's autosave), as ``save`` saves: atomic,
+    the previous file kept as ``<name>.bak``.
+
+    A valid set is written by ``save`` (its ``modified`` time as given); anything else is written as it is,
+    to be completed later (``load_draft`` reads it back). Returns the path and the problems that keep the
+    data from being a valid set (empty when it is valid).
+    """
+    path = Path(path)
+    ks, problems = validate_data(data)
+    if ks is not None:
+        return save(ks, path, touch=False), []
+    _replace_keeping_backup(path, _dumps_data(data))
+    return path, problems
+
+
+def _replace_keeping_backup(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically, the file it replaces kept as ``<name>.bak`` first."""
     if path.exists():
         # The backup too is written atomically: never half a backup.
         with atomic_open(backup_path(path), "wb") as f, open(path, "rb") as old:
             shutil.copyfileobj(old, f)
     atomic_write_text(path, text)
-    return path
 
 
 def now() -> _dt.datetime:

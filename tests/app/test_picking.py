@@ -7,12 +7,12 @@ import pytest
 import trimesh
 
 from kppaf_core.objects.fps import fps_keypoints
-from kppaf_core.learning.labels import LabelConfig
+from kppaf_core.config import LabelConfig
 from kppaf_core.objects.mesh import surface_distance
 from kppaf_core.data.render import RenderModel
 
 from kppaf_app.picking import Picker, decimate, pick_sphere, transform_from_node
-from kppaf_app.preview import CameraParams, label_preview, random_camera, render_view
+from kppaf_app.preview import CameraParams, label_preview, label_sliders, random_camera, render_view
 from kppaf_app.sampling import fps_fill, fps_replace
 
 
@@ -133,6 +133,61 @@ def test_preview_renders_with_the_exact_K_and_draws_the_training_labels():
     assert wider.image.shape == (480, 640, 3)
     with pytest.raises(ValueError, match="multiples of the stride"):
         CameraParams(width=630).check()
+
+
+def test_label_sliders_set_label_config_fields_within_their_ranges():
+    from kppaf_core.config import field_range
+
+    sliders = label_sliders()
+    assert set(sliders) == {"sigma_px", "paf_width_cells"}
+    for name, s in sliders.items():
+        rng = field_range(LabelConfig, name)  # the allowed range is the config's
+        assert rng.contains(s.min) and rng.contains(s.max) and s.min <= s.value <= s.max
+        assert s.value == getattr(LabelConfig(), name)  # starts at the training default
+    with pytest.raises(ValueError, match="labels.sigma_px"):
+        label_preview(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8)), np.eye(3), np.array([0, 0, 500.0]),
+                      np.eye(3), np.zeros((0, 3)), np.zeros((0, 2)), sigma_px=0.0)
+
+
+@pytest.mark.parametrize("drop_occluded", [False, True])
+def test_preview_labels_are_what_training_draws_from_the_same_view(tmp_path, drop_occluded):
+    # The rendered view written as a BOP frame and read back by the training dataset: its labels must be the
+    # preview's, also for keypoints the view hides (the far corners) or does not show (one beside the image).
+    import cv2
+
+    from kppaf_core.config import DataConfig
+    from kppaf_core.data.bop import Frame, Instance
+    from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
+
+    model = RenderModel.from_mesh(trimesh.creation.box(extents=(100.0, 100.0, 100.0)))
+    params = CameraParams(fx=500, fy=500, cx=80, cy=60, width=160, height=120, azimuth_deg=20,
+                          elevation_deg=30, roll_deg=10, distance_mm=600)
+    rgb, depth, R, t = render_view(model, params, np.zeros(3))
+    corners = np.array([[x, y, z] for z in (-50, 50) for x, y in ((50, 50), (-50, 50), (-50, -50), (50, -50))])
+    beside = R.T @ (np.array([103.2, 0.0, 600.0]) - t)  # u = 166: 6 px right of the image
+    xyz = np.vstack([corners, beside])
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6],
+                      [3, 7], [0, 8], [8, 3]])
+    pv = label_preview(rgb, depth, R, t, params.K(), xyz, edges, sigma_px=5.0, paf_width_cells=1.5,
+                       drop_occluded=drop_occluded)
+    assert pv.uv_px[8, 0] == pytest.approx(166.0) and 0 < pv.visible[:8].sum() < 8 and not pv.visible[8]
+
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb[:, :, ::-1])
+    cv2.imwrite(str(tmp_path / "depth.tif"), depth.astype(np.float32))  # float mm, read back exactly
+    frame = Frame(split="train", scene_id=1, im_id=0, K=params.K(), depth_scale=1.0, rgb_path=tmp_path / "rgb.png",
+                  depth_path=tmp_path / "depth.tif", instances=(Instance(obj_id=1, gt_id=0, R_cam_obj=R,
+                                                                         t_cam_obj_mm=t),))
+    cfg = LabelConfig(sigma_px=5.0, paf_width_cells=1.5, occluded="drop" if drop_occluded else "keep")
+    data = DataConfig(input_hw=(params.height, params.width), augment=False)
+    sample = PoseDataset([frame], [ObjectSpec(obj_id=1, xyz_mm=xyz, edges=edges)], data=data, labels=cfg,
+                         train=False)[0]
+    np.testing.assert_array_equal(sample["heatmaps"], pv.heatmaps)
+    np.testing.assert_array_equal(sample["pafs"], pv.pafs)
+    # "drop" leaves out what the view hides or does not show; "keep" draws the inside part of the outside blob.
+    assert bool(pv.heatmaps[8].any()) is not drop_occluded
+    if drop_occluded:
+        hidden = np.flatnonzero(~pv.visible[:8])
+        assert not pv.heatmaps[hidden].any()
 
 
 def test_random_views_keep_K_and_look_at_the_object():

@@ -8,16 +8,16 @@ import pytest
 
 from kppaf_core.cli.bench_labels import bench_input, bench_labels
 from kppaf_core.geometry import project
+from kppaf_core.config import LabelConfig
 from kppaf_core.learning.labels import (
-    LabelConfig,
     keypoint_visibility,
     labels_from_poses,
     map_shape,
     render_labels,
     render_labels_multi,
-    render_labels_reference,
     to_map_coords,
 )
+from kppaf_core.reference import render_labels_reference
 
 RING = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 HW = (96, 128)  # 12 x 16 cells: small enough for the reference loop
@@ -287,26 +287,6 @@ def _camera():
     return np.array([[500.0, 0, 64], [0, 500.0, 48], [0, 0, 1]])
 
 
-def test_project_matches_opencv_and_batches():
-    rng = np.random.default_rng(0)
-    pts = rng.uniform(-50, 50, size=(8, 3))
-    rvec = np.array([0.3, -0.2, 0.5])
-    R, _ = cv2.Rodrigues(rvec)
-    t = np.array([10.0, -5.0, 600.0])
-    uv, z = project(pts, R, t, _camera())
-    want, _ = cv2.projectPoints(pts, rvec, t, _camera(), None)
-    np.testing.assert_allclose(uv, want[:, 0], atol=1e-9)
-    np.testing.assert_allclose(z, (pts @ R.T + t)[:, 2])
-    uv_b, z_b = project(pts, np.stack([R, np.eye(3)]), np.stack([t, [0, 0, -100.0]]), _camera())
-    assert uv_b.shape == (2, 8, 2) and z_b.shape == (2, 8)
-    np.testing.assert_allclose(uv_b[0], uv)
-    assert np.isnan(uv_b[1][z_b[1] <= 0]).all()
-    with pytest.raises(ValueError, match=r"pts_obj_mm should be \(K, 3\)"):
-        project(pts[:, :2], R, t, _camera())
-    with pytest.raises(ValueError, match=r"t_cam_obj_mm should be \(2, 3\)"):
-        project(pts, np.stack([R, R]), t, _camera())
-
-
 def test_visibility_in_front_and_inside():
     uv = np.array([[[10.0, 10.0], [127.4, 95.4], [127.6, 10.0], [-0.6, 10.0], [50.0, 50.0]]])
     z = np.array([[500.0, 500.0, 500.0, 500.0, -1.0]])
@@ -365,6 +345,48 @@ def test_labels_from_poses_keep_and_drop():
     assert vis_k.all() and heat_k[2].max() > 0.9
     with pytest.raises(ValueError, match="needs mask_visib or depth_mm"):
         labels_from_poses(pts, R, t, _camera(), edges, image_hw=HW, cfg=drop)
+
+
+def _one_frame(tmp_path, pts, R, t, depth_mm):
+    """A real BOP frame on disk (png image and 16-bit depth, 1 mm per unit) with one instance of object 1."""
+    from kppaf_core.data.bop import Frame, Instance
+
+    cv2.imwrite(str(tmp_path / "rgb.png"), np.full((*HW, 3), 90, np.uint8))
+    cv2.imwrite(str(tmp_path / "depth.png"), depth_mm.astype(np.uint16))
+    inst = Instance(obj_id=1, gt_id=0, R_cam_obj=R, t_cam_obj_mm=t)
+    return Frame(split="test", scene_id=1, im_id=0, K=_camera(), depth_scale=1.0, rgb_path=tmp_path / "rgb.png",
+                 depth_path=tmp_path / "depth.png", instances=(inst,))
+
+
+@pytest.mark.parametrize("occluded", ["keep", "drop"])
+def test_labels_from_poses_draws_what_training_draws(tmp_path, occluded):
+    # What the authoring app's preview shows (labels_from_poses) must be what training learns (PoseDataset):
+    # here with keypoints outside the image on both sides and one hidden behind an occluder.
+    from kppaf_core.config import DataConfig
+    from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
+
+    pts = np.array([[-30.0, -20, 0], [30, -20, 0], [30, 20, 0], [-30, 20, 0], [75, 0, 0], [-72, 10, 0]])
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [1, 4], [4, 2], [0, 5], [5, 3]])
+    R, t = np.eye(3), np.array([0.0, 0.0, 500.0])
+    uv, _ = project(pts, R, t, _camera())
+    assert (uv[4, 0] > HW[1]) and (uv[5, 0] < 0)  # 11 px right of the image, 8 px left of it
+    depth = np.full(HW, 500.0)
+    c, r = np.floor(uv[2] + 0.5).astype(int)
+    depth[r - 2:r + 3, c - 2:c + 3] = 200.0  # something in front of keypoint 2
+    cfg = LabelConfig(occluded=occluded)
+    frame = _one_frame(tmp_path, pts, R, t, depth)
+    spec = ObjectSpec(obj_id=1, xyz_mm=pts, edges=edges)
+    # The letterbox of an image into an input of its own size is the identity: the same pixels, the same maps.
+    sample = PoseDataset([frame], [spec], data=DataConfig(input_hw=HW, augment=False), labels=cfg, train=False)[0]
+    heat, paf, vis = labels_from_poses(pts, R[None], t[None], _camera(), edges, image_hw=HW, cfg=cfg,
+                                       depth_mm=depth)
+    np.testing.assert_array_equal(sample["heatmaps"], heat)
+    np.testing.assert_array_equal(sample["pafs"], paf)
+    if occluded == "drop":  # "drop" labels what the image shows: in front, inside and not occluded
+        assert vis.tolist() == [[True, True, False, True, False, False]]
+        assert not heat[4].any() and not heat[5].any() and not paf[8:].any()
+    else:  # "keep": everything in front, the inside part of an outside blob and its PAFs drawn
+        assert vis.all() and heat[4].any() and heat[5].any() and paf[8:].any()
 
 
 # --- benchmark -----------------------------------------------------------------------------------------------

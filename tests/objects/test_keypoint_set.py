@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -132,6 +133,46 @@ def test_failed_save_loses_nothing(tmp_path, monkeypatch):
         kps.save(ks.replace(object={"name": "other"}), path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["set.json"]
+
+
+def test_drafts_save_like_sets_and_load_back_with_their_problems(tmp_path):
+    # An editor's autosave: an incomplete set is written as save writes (atomic, .bak kept), refused by load,
+    # read back by load_draft with what is missing; a valid one is written by save itself.
+    path = tmp_path / "draft.json"
+    data = cube_corners_set()
+    data["keypoints"] = data["keypoints"][:2]
+    data["edges"] = [[0, 1]]
+    written, problems = kps.save_draft(data, path)
+    assert written == path and any("at least 4" in p for p in problems)
+    assert not kps.backup_path(path).exists()
+    with pytest.raises(kps.KeypointSetError, match="at least 4"):
+        kps.load(path)
+    back, again = kps.load_draft(path)
+    assert [k["name"] for k in back["keypoints"]] == ["c0", "c1"] and again == problems
+    full = cube_corners_set()
+    assert kps.save_draft(full, path) == (path, [])
+    saved = kps.load(path)
+    assert saved == kps.KeypointSet.model_validate(full)  # as given: a draft's save does not touch the time
+    assert kps.load_draft(kps.backup_path(path))[0]["keypoints"] == back["keypoints"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["draft.json", "draft.json.bak"]
+
+
+def test_load_draft_refuses_what_is_not_even_a_draft(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"schema_version": 1, "keypoints": [{"name": "a", "xyz": [1, 2]}]}')
+    with pytest.raises(kps.KeypointSetError) as err:
+        kps.load_draft(bad)
+    assert str(bad) in str(err.value) and "keypoints[0].xyz" in str(err.value)
+    bad.write_text("{ not json")
+    with pytest.raises(kps.KeypointSetError, match=r"bad\.json: not valid JSON"):
+        kps.load_draft(bad)
+    with pytest.raises(kps.KeypointSetError, match="file not found"):
+        kps.load_draft(tmp_path / "missing.json")
+    data = cube_corners_set()
+    data["keypoints"], data["edges"] = data["keypoints"][:2], [[0, 5]]  # an edge to no keypoint: malformed
+    bad.write_text(json.dumps(data))
+    with pytest.raises(kps.KeypointSetError, match=r"edges\[0\]\[1\]: keypoint index 5 out of range"):
+        kps.load_draft(bad)
 
 
 def test_replace_validates():
