@@ -21,13 +21,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from kppaf_core.config import LabelConfig
 from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.objects.mesh import keypoint_problems, load_mesh
 from kppaf_core.evaluation.overlay import PALETTE
 
 from kppaf_app import persist
 from kppaf_app.picking import MeshScene, pick_sphere, transform_from_node
-from kppaf_app.preview import SHOW_OPTIONS, CameraParams, fitting_distance, label_preview, random_camera, render_view
+from kppaf_app.preview import (SHOW_OPTIONS, CameraParams, fitting_distance, label_preview, label_sliders,
+                               random_camera, render_view)
 from kppaf_app.sampling import fps_fill, fps_replace
 from kppaf_app.state import (AuthoringState, EditError, Provenance, Symmetry, continuous_symmetry,
                              discrete_symmetry)
@@ -474,8 +476,8 @@ class AuthorApp:
         self.gui_preview = gui.add_image(np.zeros((8, 8, 3), np.uint8), format="jpeg", jpeg_quality=90)
         self.gui_preview_info = gui.add_markdown("Rendered on the server with the exact K below (viser's own "
                                                  "camera has no principal point).")
-        self.gui_sigma = gui.add_slider("sigma (px)", 1.0, 20.0, 0.5, 7.0)
-        self.gui_paf_width = gui.add_slider("PAF width (cells)", 0.0, 4.0, 0.25, 1.0)
+        sliders = {name: gui.add_slider(s.label, s.min, s.max, s.step, s.value) for name, s in label_sliders().items()}
+        self.gui_sigma, self.gui_paf_width = sliders["sigma_px"], sliders["paf_width_cells"]
         self.gui_drop_occluded = gui.add_checkbox("Drop occluded", False,
                                                   hint="Label as LabelConfig(occluded='drop'): hidden keypoints left out")
         self.gui_show = gui.add_dropdown("Show", SHOW_OPTIONS, initial_value=SHOW_OPTIONS[0])
@@ -710,9 +712,10 @@ class AuthorApp:
                            sigma_px=float(self.gui_sigma.value), paf_width_cells=float(self.gui_paf_width.value),
                            drop_occluded=bool(self.gui_drop_occluded.value), show=self.gui_show.value)
         self.gui_preview.image = pv.image
+        s = LabelConfig.stride
         self.gui_preview_info.content = (
             f"{params.width} x {params.height}, K = [[{params.fx:.1f}, 0, {params.cx:.1f}], [0, {params.fy:.1f}, "
-            f"{params.cy:.1f}], [0, 0, 1]]; maps {params.width // 8} x {params.height // 8} (stride 8); "
+            f"{params.cy:.1f}], [0, 0, 1]]; maps {params.width // s} x {params.height // s} (stride {s}); "
             f"{int(pv.visible.sum())} of {len(pv.visible)} keypoints visible. PAF colour: direction (hue).")
         self._draw_preview_camera(params, R, t)
         return "preview rendered"

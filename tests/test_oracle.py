@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kppaf_core.learning.config import DecodeConfig
+from kppaf_core.config import DecodeConfig, LabelConfig
 from kppaf_core.learning.dataset import ObjectSpec
 from kppaf_core.objects.keypoint_set import ring_edges
 from kppaf_core.geometry import project
-from kppaf_core.learning.labels import LabelConfig, render_labels
+from kppaf_core.learning.labels import render_labels
 from kppaf_core.inference.predict import decode
 
 K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])

@@ -1,5 +1,7 @@
 """Benchmarks: each figure is measured together with a baseline in the same run, and reported with the
-ratio, because the machines this runs on are shared and noisy (absolute times mean little).
+ratio, because the machines this runs on are shared and noisy (absolute times mean little). The baselines
+are the plain implementations in ``kppaf_core.reference``, which each benchmark first checks agree with the
+fast code on its input.
 
 Run with ``kppaf bench [--quick] [--json FILE]``. Timings are single-threaded medians.
 """
@@ -40,24 +42,13 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
     return float(np.median(times) * 1e3)
 
 
-def fps_reference(pts: np.ndarray, k: int, start: np.ndarray) -> np.ndarray:
-    """Farthest-point sampling written for clarity: float64, a fresh N x 3 temporary per pick."""
-    min_d = np.linalg.norm(pts - start, axis=1)
-    chosen = [int(np.argmax(min_d))]
-    min_d = np.full(len(pts), np.inf)
-    for _ in range(k - 1):
-        d = np.linalg.norm(pts - pts[chosen[-1]], axis=1)
-        min_d = np.minimum(min_d, d)
-        chosen.append(int(np.argmax(min_d)))
-    return np.array(chosen)
-
-
 def bench_fps(quick: bool = False) -> BenchEntry:
     """8 keypoints from 1,000,000 surface samples (target: at most 50 ms on one core)."""
     import trimesh
 
     from kppaf_core.objects.fps import farthest_point_sampling
     from kppaf_core.objects.mesh import sample_surface
+    from kppaf_core.reference import fps_reference
 
     mesh = trimesh.creation.box(extents=(120.0, 80.0, 50.0))
     pts, _ = sample_surface(mesh.subdivide().subdivide(), 1_000_000, seed=0)

@@ -121,8 +121,9 @@ def bench_decode(quick: bool = False) -> "BenchEntry":
     """find_peaks + group + solve_instances(keep="best") for one instance on 60x80 maps (target: at most
     1 ms on one core), against the same stage with the plain reference peak finder and grouping."""
     from kppaf_core.cli.bench import BenchEntry, median_ms
-    from kppaf_core.inference.grouping import group, group_reference
-    from kppaf_core.inference.peaks import find_peaks, find_peaks_reference
+    from kppaf_core.inference.grouping import group
+    from kppaf_core.inference.peaks import find_peaks
+    from kppaf_core.reference import find_peaks_reference, group_reference
     from kppaf_core.inference.pnp import solve_instances
 
     heat, pafs, K, pts, R_true, t_true = noisy_scene(0)

@@ -31,7 +31,8 @@ def bench_labels(quick: bool = False) -> BenchEntry:
     """Milliseconds per label set at 640 x 480 (target: at most 1 ms, i.e. >= 1,000 label sets per second)."""
     import cv2
 
-    from kppaf_core.learning.labels import render_labels, render_labels_reference
+    from kppaf_core.learning.labels import render_labels
+    from kppaf_core.reference import render_labels_reference
 
     cv2.setNumThreads(1)
     uv, visible, edges = bench_input()

@@ -2,18 +2,18 @@
 
 Ours: one :class:`~kppaf_core.evaluation.metrics.ModelPoints` (KD-tree built once on the model frame points) and
 :func:`~kppaf_core.evaluation.metrics.adds_many` over the batch. Baseline: the bop_toolkit recipe, a KD-tree built on
-the estimated-posed points at every call. Both are measured on real batches smaller than 100,000 and
-scaled linearly to 100,000 poses (hence ``_extrapolated`` in the name); the per-pose work is independent, so
+the estimated-posed points at every call (:func:`~kppaf_core.reference.adds_reference`). Both are measured on
+real batches smaller than 100,000 and scaled linearly to 100,000 poses (hence ``_extrapolated`` in the name); the per-pose work is independent, so
 the scaling is linear up to noise. Run it through ``kppaf.bench.run`` (single-threaded).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from kppaf_core.cli.bench import BenchEntry, median_ms
 from kppaf_core.evaluation.metrics import ModelPoints, adds_many
+from kppaf_core.reference import adds_reference
 
 N_POINTS = 2600
 N_POSES_REPORTED = 100_000
@@ -56,17 +56,6 @@ def _poses(B: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np
     return R_est, t_est, R_gt, t_gt
 
 
-def adds_rebuild_per_call(R_est, t_est, R_gt, t_gt, pts: np.ndarray) -> np.ndarray:
-    """(B,) ADD-S as bop_toolkit computes it: a KD-tree on the estimated-posed points at every call."""
-    out = np.empty(len(R_est))
-    for i in range(len(R_est)):
-        est = pts @ R_est[i].T + t_est[i]
-        gt = pts @ R_gt[i].T + t_gt[i]
-        d, _ = cKDTree(est).query(gt, k=1)
-        out[i] = d.mean()
-    return out
-
-
 def bench_adds(quick: bool = False) -> BenchEntry:
     """ADD-S of 100,000 poses with a 2,600-point model, seconds (extrapolated from a measured batch)."""
     rng = np.random.default_rng(0)
@@ -76,14 +65,14 @@ def bench_adds(quick: bool = False) -> BenchEntry:
 
     # Exactness first: the tree-once path must give the rebuild-per-call numbers.
     ours = adds_many(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], ModelPoints(pts))
-    ref = adds_rebuild_per_call(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts)
+    ref = adds_reference(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts)
     if not np.allclose(ours, ref, rtol=0.0, atol=1e-9):
         raise AssertionError(f"ADD-S tree-once and rebuild-per-call disagree by {np.abs(ours - ref).max():.3g} mm")
 
     # The tree build is inside the timed call: one per object, as an evaluation would do it.
     ms = median_ms(lambda: adds_many(R_est, t_est, R_gt, t_gt, ModelPoints(pts)), repeats)
     base_ms = median_ms(
-        lambda: adds_rebuild_per_call(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts), repeats
+        lambda: adds_reference(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts), repeats
     )
     value_s = ms / B_ours * N_POSES_REPORTED / 1e3
     base_s = base_ms / B_base * N_POSES_REPORTED / 1e3

@@ -33,7 +33,8 @@ def _p95_ms(client, urls: list[str], repeats: int) -> float:
 def make_bench_dataset(out: Path, frames: int) -> Path:
     """A 640x480 BOP test set of the demo box (``frames`` frames), rendered once into ``out``."""
     from kppaf_core.cli.demo import demo_model_path
-    from kppaf_core.data.synth import SynthConfig, synthesize
+    from kppaf_core.config import SynthConfig
+    from kppaf_core.data.synth import synthesize
 
     box_set = demo_model_path("box").parents[1] / "box.json"  # keypoint_sets/box.json beside demo_models/
     synthesize([box_set], out, frames=frames, seed=1000,

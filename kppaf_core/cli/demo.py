@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from kppaf_core.config import SynthConfig
 from kppaf_core.data.demo_objects import build_demo_meshes, default_root, demo_names, write_demo_keypoint_sets
 
 
@@ -26,10 +27,8 @@ def demo_model_path(name: str, root: Path | None = None) -> Path:
     return (Path(root) if root is not None else default_root()) / "demo_models" / f"{name}.pt"
 
 
-def demo_synth_config() -> "SynthConfig":  # noqa: F821
+def demo_synth_config() -> SynthConfig:
     """The synthetic-data settings of the demo's test set (the defaults; its seed keeps it held out)."""
-    from kppaf_core.data.synth import SynthConfig
-
     return SynthConfig()
 
 

@@ -12,12 +12,24 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 from tyro.conf import Positional, arg
 
 from kppaf_core import __version__
+from kppaf_core.config import (
+    DECODE_KNOBS,
+    DataConfig,
+    DecodeConfig,
+    LabelConfig,
+    ModelConfig,
+    RunConfig,
+    SynthConfig,
+    TrainConfig,
+    knob_range,
+    with_knobs,
+)
 
 Units = Literal["auto", "mm", "m"]
 REPO_KEYPOINT_SETS = Path(__file__).resolve().parents[2] / "keypoint_sets"
@@ -265,138 +277,108 @@ def dataset(
     return 0
 
 
-def _resolved(fn, localns: dict):
-    """``fn`` with its annotations evaluated: they are strings (postponed evaluation) naming classes that
-    only the enclosing function imported, and tyro reads the annotations."""
-    import typing
+def train(
+    *,
+    out: Path,
+    dataset: Path | None = None,
+    keypoints: tuple[Path, ...] = (),
+    obj_id: tuple[int, ...] = (),
+    device: str = "cpu",
+    resume: bool = False,
+    train_split: str = "train",
+    val_split: str | None = "test",
+    model: ModelConfig = ModelConfig.small(),
+    data: DataConfig = DataConfig(),
+    labels: LabelConfig = LabelConfig(),
+    optim: Annotated[TrainConfig, arg(name="train")] = TrainConfig(),
+    decode: DecodeConfig = DecodeConfig(),
+    extend_to: int | None = None,
+) -> int:
+    """Train a model on a BOP dataset for one or more objects (one keypoint set each).
 
-    fn.__annotations__ = typing.get_type_hints(fn, globalns=globals(), localns=localns, include_extras=True)
-    return fn
+    Writes RUN_DIR/checkpoint.pt (weights, optimiser, step, config, keypoint sets), config.json and
+    log.jsonl. The default model is the small CPU preset; the paper's network is --model.backbone vgg19
+    --model.width-mult 1 --model.stages 6 --model.refine-kernel 7 --model.no-batch-norm. For several GPUs or
+    nodes, launch with torchrun (e.g. torchrun --nproc-per-node 4 -m kppaf_core.cli train ...
+    --device cuda); --train.batch-size is the effective batch over all processes.
 
+    Args:
+        out: Run folder.
+        dataset: BOP dataset root.
+        keypoints: Keypoint-set JSON per object, in the order of --obj-id.
+        obj_id: BOP object id per keypoint set.
+        device: cpu, cuda or cuda:N.
+        resume: Continue the run in --out at the step it reached (its saved config is used).
+        extend_to: With --resume: train on to this many steps in all (the schedule is stretched to it).
+        train_split: Split to train on.
+        val_split: Split scored (AuC) after each epoch; empty to skip.
+    """
+    import dataclasses
 
-def _configs():
-    from kppaf_core.learning.config import DecodeConfig, TrainConfig
-    from kppaf_core.learning.dataset import DataConfig
-    from kppaf_core.learning.labels import LabelConfig
-    from kppaf_core.learning.model import ModelConfig
+    from kppaf_core.learning import checkpoint as ckpt
+    from kppaf_core.learning.train import train as run_train
+    from kppaf_core.objects import keypoint_set as kps
 
-    return ModelConfig, DataConfig, LabelConfig, TrainConfig, DecodeConfig
-
-
-def _train_command():
-    """Built lazily so that `import kppaf_core.cli` stays light: the signature needs the config classes."""
-    ModelConfig, DataConfig, LabelConfig, TrainConfig, DecodeConfig = _configs()
-
-    def train(
-        *,
-        out: Path,
-        dataset: Path | None = None,
-        keypoints: tuple[Path, ...] = (),
-        obj_id: tuple[int, ...] = (),
-        device: str = "cpu",
-        resume: bool = False,
-        train_split: str = "train",
-        val_split: str | None = "test",
-        model: ModelConfig = ModelConfig.small(),
-        data: DataConfig = DataConfig(),
-        labels: LabelConfig = LabelConfig(),
-        optim: Annotated[TrainConfig, arg(name="train")] = TrainConfig(),
-        decode: DecodeConfig = DecodeConfig(),
-        extend_to: int | None = None,
-    ) -> int:
-        """Train a model on a BOP dataset for one or more objects (one keypoint set each).
-
-        Writes RUN_DIR/checkpoint.pt (weights, optimiser, step, config, keypoint sets), config.json and
-        log.jsonl. The default model is the small CPU preset; the paper's network is --model.backbone vgg19
-        --model.width-mult 1 --model.stages 6 --model.refine-kernel 7 --model.no-batch-norm. For several GPUs or
-        nodes, launch with torchrun (e.g. torchrun --nproc-per-node 4 -m kppaf_core.cli train ...
-        --device cuda); --train.batch-size is the effective batch over all processes.
-
-        Args:
-            out: Run folder.
-            dataset: BOP dataset root.
-            keypoints: Keypoint-set JSON per object, in the order of --obj-id.
-            obj_id: BOP object id per keypoint set.
-            device: cpu, cuda or cuda:N.
-            resume: Continue the run in --out at the step it reached (its saved config is used).
-            extend_to: With --resume: train on to this many steps in all (the schedule is stretched to it).
-            train_split: Split to train on.
-            val_split: Split scored (AuC) after each epoch; empty to skip.
-        """
-        import dataclasses
-
-        from kppaf_core.learning import checkpoint as ckpt
-        from kppaf_core.objects import keypoint_set as kps
-        from kppaf_core.learning.config import RunConfig
-        from kppaf_core.learning.train import train as run_train
-
-        if resume:
-            c = ckpt.load(out)
-            cfg, sets = c.config, list(c.keypoint_sets)
-            print(f"resuming {c.path} at step {c.step} (epoch {c.epoch}) with its saved config")
-            if extend_to is not None:
-                if extend_to <= c.step:
-                    raise ValueError(f"--extend-to {extend_to}: the run is already at step {c.step}")
-                cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=extend_to))
-                print(f"extending the run to {extend_to} steps")
-        elif extend_to is not None:
-            raise ValueError("--extend-to continues a finished run: give it with --resume")
-        else:
-            if dataset is None or not keypoints or not obj_id:
-                raise ValueError("a new run needs --dataset, --keypoints and --obj-id (or --resume to continue --out)")
-            sets = [kps.load(f) for f in keypoints]
-            if len(sets) != len(obj_id):
-                raise ValueError(f"give one --obj-id per --keypoints file: {len(sets)} files, {len(obj_id)} ids")
-            k = {len(ks.keypoints) for ks in sets}
-            e = {len(ks.edges) for ks in sets}
-            if len(k) > 1 or len(e) > 1:
-                raise ValueError("all keypoint sets of one model need the same numbers of keypoints and edges")
-            model_cfg = dataclasses.replace(model, num_keypoints=k.pop(), num_edges=e.pop(), num_classes=len(sets))
-            cfg = RunConfig(dataset=str(dataset), obj_ids=tuple(obj_id), train_split=train_split,
-                            val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
-                            decode=decode)
-        metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
-        print(f"done: {out / ckpt.CHECKPOINT_NAME}")
-        if metrics.get("val"):
-            print("validation AuC: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
-        return 0
-
-    return _resolved(train, locals())
+    if resume:
+        c = ckpt.load(out)
+        cfg, sets = c.config, list(c.keypoint_sets)
+        print(f"resuming {c.path} at step {c.step} (epoch {c.epoch}) with its saved config")
+        if extend_to is not None:
+            if extend_to <= c.step:
+                raise ValueError(f"--extend-to {extend_to}: the run is already at step {c.step}")
+            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=extend_to))
+            print(f"extending the run to {extend_to} steps")
+    elif extend_to is not None:
+        raise ValueError("--extend-to continues a finished run: give it with --resume")
+    else:
+        if dataset is None or not keypoints or not obj_id:
+            raise ValueError("a new run needs --dataset, --keypoints and --obj-id (or --resume to continue --out)")
+        sets = [kps.load(f) for f in keypoints]
+        if len(sets) != len(obj_id):
+            raise ValueError(f"give one --obj-id per --keypoints file: {len(sets)} files, {len(obj_id)} ids")
+        k = {len(ks.keypoints) for ks in sets}
+        e = {len(ks.edges) for ks in sets}
+        if len(k) > 1 or len(e) > 1:
+            raise ValueError("all keypoint sets of one model need the same numbers of keypoints and edges")
+        model_cfg = dataclasses.replace(model, num_keypoints=k.pop(), num_edges=e.pop(), num_classes=len(sets))
+        cfg = RunConfig(dataset=str(dataset), obj_ids=tuple(obj_id), train_split=train_split,
+                        val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
+                        decode=decode)
+    metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
+    print(f"done: {out / ckpt.CHECKPOINT_NAME}")
+    if metrics.get("val"):
+        print("validation AuC: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
+    return 0
 
 
-def _synth_command():
-    from kppaf_core.data.synth import SynthConfig
+def synth(
+    *,
+    keypoints: tuple[Path, ...],
+    out: Path,
+    frames: int,
+    seed: int = 0,
+    render: SynthConfig = SynthConfig(),
+) -> int:
+    """Render a synthetic BOP dataset of the objects of one or more keypoint sets: RGB, depth, masks,
+    scene_gt/scene_camera/scene_gt_info, models/ with models_info.json (symmetries from the sets), train
+    and test splits, random poses, backgrounds, lighting, distractors and repeated instances.
 
-    def synth(
-        *,
-        keypoints: tuple[Path, ...],
-        out: Path,
-        frames: int,
-        seed: int = 0,
-        render: SynthConfig = SynthConfig(),
-    ) -> int:
-        """Render a synthetic BOP dataset of the objects of one or more keypoint sets: RGB, depth, masks,
-        scene_gt/scene_camera/scene_gt_info, models/ with models_info.json (symmetries from the sets), train
-        and test splits, random poses, backgrounds, lighting, distractors and repeated instances.
+    Deterministic for a seed and resumable: frames already written are kept; a larger --frames extends
+    the dataset.
 
-        Deterministic for a seed and resumable: frames already written are kept; a larger --frames extends
-        the dataset.
+    Args:
+        keypoints: Keypoint-set JSON files (each needs object.obj_id).
+        out: Dataset folder.
+        frames: Total number of frames (train + test).
+        seed: Seed; frame i depends only on (seed, i).
+    """
+    from kppaf_core.data.synth import synthesize
 
-        Args:
-            keypoints: Keypoint-set JSON files (each needs object.obj_id).
-            out: Dataset folder.
-            frames: Total number of frames (train + test).
-            seed: Seed; frame i depends only on (seed, i).
-        """
-        from kppaf_core.data.synth import synthesize
-
-        summary = synthesize(list(keypoints), out, frames=frames, seed=seed, cfg=render, progress=True)
-        print(f"{out}: {summary.frames_written} frames written, {summary.frames_skipped} already there; "
-              + ", ".join(f"{k} {v}" for k, v in summary.frames_per_split.items()))
-        print("instances per object: " + ", ".join(f"obj {k}: {v}" for k, v in summary.instances_per_obj.items()))
-        return 0
-
-    return _resolved(synth, locals())
+    summary = synthesize(list(keypoints), out, frames=frames, seed=seed, cfg=render, progress=True)
+    print(f"{out}: {summary.frames_written} frames written, {summary.frames_skipped} already there; "
+          + ", ".join(f"{k} {v}" for k, v in summary.frames_per_split.items()))
+    print("instances per object: " + ", ".join(f"obj {k}: {v}" for k, v in summary.instances_per_obj.items()))
+    return 0
 
 
 def _parse_K(values: tuple[float, ...]):
@@ -410,10 +392,27 @@ def _parse_K(values: tuple[float, ...]):
     raise ValueError(f"--K takes 4 numbers (fx fy cx cy) or 9 (row-major 3x3), got {len(values)}")
 
 
+# Older names of decoder flags, still accepted: knob name -> aliases.
+_KNOB_ALIASES = {"ransac_threshold_px": ("--reproj-threshold",)}
+
+
+def _knob_flags(name: str) -> str:
+    """How the command line names a decoder knob, e.g. ``--ransac-threshold-px/--reproj-threshold``."""
+    return "/".join(("--" + name.replace("_", "-"), *_KNOB_ALIASES.get(name, ())))
+
+
+def _knob(name: str, text: str, kind: type = float) -> Any:
+    """The option of a decoder knob: its help names the config field and its range (the config's)."""
+    stage, fname = DECODE_KNOBS[name]
+    return Annotated[kind | None, arg(help=f"{text} (decode.{stage}.{fname}, in {knob_range(name).text()}).",
+                                      aliases=_KNOB_ALIASES.get(name, ()))]
+
+
 @dataclass(frozen=True)
 class DecodeOptions:
     """Decoder options given on the command line (``kppaf predict``, ``eval``, ``slim``); ``None`` keeps
-    the model's own setting."""
+    the model's own setting. The threshold options are the decoder knobs of ``kppaf_core.config`` under
+    their names there (``DECODE_KNOBS``); their ranges are the config's."""
 
     mode: Literal["paf", "heatmaps"] | None = None
     """paf (peaks grouped with the PAFs) or heatmaps (global maxima, the paper's ablation)."""
@@ -421,38 +420,30 @@ class DecodeOptions:
     """best (one instance per object) or all (several instances of an object per image)."""
     scales: tuple[float, ...] | None = None
     """Input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5."""
-    peak_threshold: float | None = None
-    """The heatmap value a keypoint peak must exceed (decode.peaks.threshold)."""
-    min_fraction: float | None = None
-    """The fraction of PAF samples that must support an edge (decode.group.min_fraction)."""
-    reproj_threshold: float | None = None
-    """The PnP-RANSAC inlier threshold in pixels (decode.pnp.reproj_threshold_px)."""
+    peak_threshold: _knob("peak_threshold", "The heatmap value a keypoint peak must exceed") = None
+    paf_score_threshold: _knob("paf_score_threshold", "A PAF sample supports an edge when PAF . direction exceeds "
+                               "this") = None
+    min_fraction: _knob("min_fraction", "The fraction of PAF samples that must support an edge") = None
+    min_keypoints: _knob("min_keypoints", "Instances with fewer keypoints are dropped", int) = None
+    ransac_threshold_px: _knob("ransac_threshold_px", "The PnP-RANSAC inlier threshold in pixels") = None
 
-    def apply(self, cfg: "DecodeConfig") -> "DecodeConfig":  # noqa: F821 (kppaf_core.learning.config imports torch)
+    def apply(self, cfg: DecodeConfig) -> DecodeConfig:
         """``cfg`` with the options given replaced.
 
         Raises:
             ValueError: an option out of its range, named as on the command line.
         """
-        if self.peak_threshold is not None and not 0.0 <= self.peak_threshold < 1.0:
-            raise ValueError(f"--peak-threshold {self.peak_threshold}: expected a heatmap value in [0, 1)")
-        if self.min_fraction is not None and not 0.0 <= self.min_fraction < 1.0:
-            raise ValueError(f"--min-fraction {self.min_fraction}: expected a fraction of the PAF samples in [0, 1)")
-        if self.reproj_threshold is not None and not self.reproj_threshold > 0.0:
-            raise ValueError(f"--reproj-threshold {self.reproj_threshold}: expected a positive number of pixels")
         import dataclasses
 
-        rep = dataclasses.replace
+        knobs = {name: getattr(self, name) for name in DECODE_KNOBS}
+        for name, value in knobs.items():
+            if value is not None:
+                knob_range(name).check(value, _knob_flags(name))
         changes = {k: v for k, v in (("mode", self.mode), ("keep", self.keep)) if v is not None}
         if self.scales is not None:
-            changes["scales"] = tuple(float(v) for v in self.scales)
-        if self.peak_threshold is not None:
-            changes["peaks"] = rep(cfg.peaks, threshold=float(self.peak_threshold))
-        if self.min_fraction is not None:
-            changes["group"] = rep(cfg.group, min_fraction=float(self.min_fraction))
-        if self.reproj_threshold is not None:
-            changes["pnp"] = rep(cfg.pnp, reproj_threshold_px=float(self.reproj_threshold))
-        return rep(cfg, **changes) if changes else cfg
+            changes["scales"] = tuple(self.scales)
+        cfg = dataclasses.replace(cfg, **changes) if changes else cfg
+        return with_knobs(cfg, **knobs)
 
 
 def _check_min_visib(value: float) -> None:
@@ -635,7 +626,7 @@ def demo(
     from kppaf_core.data.bop import BopDataset
     from kppaf_core.cli.demo import demo_model_path, demo_names
     from kppaf_web.api import create_app
-    from kppaf_web.server import allowed_hosts_for
+    from kppaf_core.hosts import allowed_hosts_for
 
     # Both splits of the demo's test set are held out (its seed), so the page browses them all.
     app = create_app(res["dataset"], checkpoints=[demo_model_path(n) for n in demo_names()],
@@ -647,7 +638,8 @@ def demo(
 
 def _serve_page(app, host: str, port: int, what: str) -> int:
     """Serve an inspection app until Ctrl-C, printing its URL once it listens."""
-    from kppaf_web.server import is_loopback, serve
+    from kppaf_core.hosts import is_loopback
+    from kppaf_web.server import serve
 
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can browse the dataset",
@@ -693,7 +685,7 @@ def inspect_(
         raise ValueError("give --checkpoint or --results, not both")
     _check_min_visib(min_visib)
     from kppaf_web.api import create_app
-    from kppaf_web.server import allowed_hosts_for
+    from kppaf_core.hosts import allowed_hosts_for
 
     app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
                      max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
@@ -732,9 +724,10 @@ def author(
     import time
 
     from kppaf_app.server import start
+    from kppaf_core.hosts import is_loopback
 
     app = start(mesh, keypoints=keypoints, host=host, port=port, units=units)
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
               file=sys.stderr)
 
@@ -857,6 +850,8 @@ COMMANDS = {
     "dataset": dataset,
     "schema": schema,
     "bench": bench,
+    "train": train,
+    "synth": synth,
 }
 
 
@@ -865,15 +860,8 @@ def main(argv: list[str] | None = None) -> int:
     from kppaf_core.objects.keypoint_set import KeypointSetError
 
     try:
-        commands = dict(COMMANDS)
-        args = sys.argv[1:] if argv is None else list(argv)
-        # The train command's signature needs torch (the model config): build it only when it can be used.
-        if not args or args[0] in ("train", "-h", "--help"):
-            commands["train"] = _train_command()
-        if not args or args[0] in ("synth", "-h", "--help"):
-            commands["synth"] = _synth_command()
         code = tyro.extras.subcommand_cli_from_dict(
-            commands, prog="kppaf", description=f"kppaf {__version__}: 6D object pose estimation with keypoints "
+            COMMANDS, prog="kppaf", description=f"kppaf {__version__}: 6D object pose estimation with keypoints "
             "and Part Affinity Fields.", args=argv)
     except KeypointSetError as err:
         print(f"error: {err}", file=sys.stderr)

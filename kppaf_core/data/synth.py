@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 
 from kppaf_core.atomic import atomic_open, atomic_write_text
+from kppaf_core.config import SynthConfig
+from kppaf_core.geometry import project_cam
 
 __all__ = ["SYNTH_FORMAT_VERSION", "SynthConfig", "SynthError", "SynthSummary", "frame_location", "synthesize"]
 
@@ -59,148 +61,6 @@ _SPLITS = ("train", "test")
 
 class SynthError(ValueError):
     """Bad input to ``synthesize``, or a folder it cannot resume; the message names the file and field."""
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Configuration
-
-
-def _pair(value: Any, name: str, *, integer: bool = False, low: float = 0.0, strict: bool = False) -> tuple:
-    try:
-        a, b = value
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a (low, high) pair, got {value!r}") from None
-    for v in (a, b):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-            raise ValueError(f"{name}: expected two finite numbers, got {value!r}")
-        if integer and float(v) != int(v):
-            raise ValueError(f"{name}: expected two integers, got {value!r}")
-    if a > b:
-        raise ValueError(f"{name}: low {a} is above high {b}")
-    if a < low or (strict and a <= low):
-        raise ValueError(f"{name}: expected values {'>' if strict else '>='} {low}, got {value!r}")
-    return (int(a), int(b)) if integer else (float(a), float(b))
-
-
-@dataclass(frozen=True)
-class SynthConfig:
-    """How synthetic frames are drawn. The defaults give 640x480 frames with YCB-Video's camera.
-
-    With YCB-V's focal length (about 1067 px) a 10 cm object spans about 300 px at 350 mm and 120 px at
-    900 mm, as the objects of YCB-V's real test images do, so a network trained on these frames sees the
-    object sizes it will meet there. Change ``image_hw`` together with the intrinsics (``scaled``).
-    """
-
-    image_hw: tuple[int, int] = (480, 640)
-    """Image height and width in pixels."""
-    fx: float = 1066.778
-    """Focal length along x, pixels (YCB-V's camera 1)."""
-    fy: float = 1067.487
-    """Focal length along y, pixels."""
-    cx: float = 312.9869
-    """Principal point x, pixels."""
-    cy: float = 241.3109
-    """Principal point y, pixels."""
-    distance_mm: tuple[float, float] = (350.0, 900.0)
-    """Range of the distance from the camera to a target's centre (along the optical axis), mm."""
-    max_object_fraction: float = 0.8
-    """A target's bounding sphere spans at most this fraction of the image's shorter side: large objects are
-    placed farther than ``distance_mm`` says if they would not fit."""
-    centre_margin: float = 0.15
-    """A target's centre projects at least this fraction of the image size from the border (and at least
-    0.6 of its projected radius), so targets stay mostly inside the image."""
-    instances_per_frame: tuple[int, int] = (1, 3)
-    """Range of the number of target instances in a frame (inclusive)."""
-    repeat_fraction: float = 0.3
-    """Fraction of frames that show 2 or more instances of one object (needs ``instances_per_frame`` up to 2
-    or more); the other frames show distinct objects where there are enough of them."""
-    distractors_per_frame: tuple[int, int] = (0, 3)
-    """Range of the number of distractors (primitive shapes, not annotated) per frame."""
-    occluder_fraction: float = 0.6
-    """Fraction of distractors placed between the camera and a target, partly hiding it."""
-    textured_distractor_fraction: float = 0.5
-    """Fraction of distractors with a procedural pattern instead of a flat colour."""
-    backgrounds_dir: str | None = None
-    """Folder of background images (randomly cropped and resized); None: procedural textures only."""
-    procedural_background_fraction: float = 0.0
-    """With ``backgrounds_dir``: fraction of frames that still get a procedural background."""
-    ambient: tuple[float, float] = (0.2, 0.55)
-    """Range of the ambient light intensity."""
-    diffuse: tuple[float, float] = (0.45, 0.9)
-    """Range of the diffuse (directional) light intensity."""
-    light_tint: float = 0.15
-    """Largest reduction of one colour channel of the light (0: always white light)."""
-    noise_std: tuple[float, float] = (0.0, 4.0)
-    """Range of the standard deviation of the Gaussian pixel noise added to the RGB image (grey levels)."""
-    blur_fraction: float = 0.2
-    """Fraction of frames that get a slight Gaussian blur (sigma 0.4-1 px) before the noise."""
-    depth_scale: float = 0.1
-    """Millimetres per unit of the 16-bit depth images (0.1: up to 6.5 m at 0.1 mm)."""
-    test_fraction: float = 0.2
-    """Fraction of frames in the ``test`` split; frame i is a test frame when floor((i+1) f) > floor(i f)."""
-    min_visib_fract: float = 0.1
-    """Instances at least this visible are test targets (as BOP19's); every instance stays in scene_gt. A frame
-    is drawn again (a few times) when none of its targets is this visible."""
-    frames_per_scene: int = 100
-    """Frames per scene folder."""
-    save_every: int = 25
-    """Write the scene JSON files after this many new frames (and at the end)."""
-
-    def __post_init__(self) -> None:
-        hw = _pair(self.image_hw, "image_hw", integer=True, low=1)
-        object.__setattr__(self, "image_hw", hw)
-        for name in ("fx", "fy"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: expected a positive number, got {v!r}")
-        for name in ("cx", "cy"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ValueError(f"{name}: expected a finite number, got {v!r}")
-        object.__setattr__(self, "distance_mm", _pair(self.distance_mm, "distance_mm", low=0.0, strict=True))
-        object.__setattr__(self, "instances_per_frame",
-                           _pair(self.instances_per_frame, "instances_per_frame", integer=True, low=1))
-        object.__setattr__(self, "distractors_per_frame",
-                           _pair(self.distractors_per_frame, "distractors_per_frame", integer=True))
-        for name in ("ambient", "diffuse", "noise_std"):
-            object.__setattr__(self, name, _pair(getattr(self, name), name))
-        for name in ("repeat_fraction", "occluder_fraction", "textured_distractor_fraction",
-                     "procedural_background_fraction", "blur_fraction", "min_visib_fract", "light_tint"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name}: expected a number in [0, 1], got {v!r}")
-        if not (isinstance(self.test_fraction, (int, float)) and 0.0 <= self.test_fraction < 1.0):
-            raise ValueError(f"test_fraction: expected a number in [0, 1), got {self.test_fraction!r}")
-        if not 0.0 < self.max_object_fraction <= 4.0:
-            raise ValueError(f"max_object_fraction: expected a number in (0, 4], got {self.max_object_fraction!r}")
-        if not 0.0 <= self.centre_margin < 0.5:
-            raise ValueError(f"centre_margin: expected a number in [0, 0.5), got {self.centre_margin!r}")
-        if not (isinstance(self.depth_scale, (int, float)) and math.isfinite(self.depth_scale)
-                and self.depth_scale > 0):
-            raise ValueError(f"depth_scale: expected a positive number, got {self.depth_scale!r}")
-        for name in ("frames_per_scene", "save_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
-        if self.backgrounds_dir is not None and not isinstance(self.backgrounds_dir, str):
-            object.__setattr__(self, "backgrounds_dir", str(self.backgrounds_dir))
-
-    @property
-    def K(self) -> np.ndarray:
-        """(3, 3) float64 intrinsics in pixels."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def scaled(self, image_hw: tuple[int, int]) -> "SynthConfig":
-        """The same camera for another image size: focal lengths and principal point scaled with it.
-
-        >>> SynthConfig().scaled((120, 160)).fx
-        266.6945
-        """
-        h, w = _pair(image_hw, "image_hw", integer=True, low=1)
-        sy, sx = h / self.image_hw[0], w / self.image_hw[1]
-        # Pixel centres sit at integer coordinates (OpenCV): the principal point scales about -0.5.
-        return dataclasses.replace(self, image_hw=(h, w), fx=self.fx * sx, fy=self.fy * sy,
-                                   cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
 
 
 @dataclass(frozen=True)
@@ -621,8 +481,7 @@ def _place_distractors(rng: np.random.Generator, cfg: SynthConfig, pool: Sequenc
                     occluder = False
                     continue
                 z = float(rng.uniform(z_near, z_far))
-                u0 = cfg.fx * tgt.centre_cam[0] / z_t + cfg.cx
-                v0 = cfg.fy * tgt.centre_cam[1] / z_t + cfg.cy
+                u0, v0 = project_cam(tgt.centre_cam, cfg.K)
                 off = f * tgt.radius_mm / z_t * rng.uniform(0.3, 1.3)
                 a = rng.uniform(0, 2 * np.pi)
                 centre = _backproject(cfg, u0 + off * np.cos(a), v0 + off * np.sin(a), z)

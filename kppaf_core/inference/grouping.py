@@ -13,39 +13,19 @@ hold its two endpoints if they have no keypoint type in common. Unlike OpenPose'
 be any connected graph with cycles (the paper's two polygons and verticals): a connection whose free end
 would take a keypoint type the instance already holds with another peak is dropped.
 
-``group_reference`` is the same decoder written for clarity with per-pair Python loops; ``heatmaps_only``
-is the paper's ablation without PAFs.
+``heatmaps_only`` is the paper's ablation without PAFs. The same decoder written for clarity with per-pair
+Python loops, which the tests hold ``group`` to, is ``kppaf_core.reference.group_reference``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from kppaf_core.config import GroupConfig, PeakConfig
 from kppaf_core.geometry import px_to_cell
-from kppaf_core.inference.peaks import PeakConfig, Peaks, global_maxima
-
-
-@dataclass(frozen=True)
-class GroupConfig:
-    """Options of ``group``; defaults follow the tensorboy OpenPose port and the paper."""
-
-    num_samples: int = 10
-    """Points sampled on each candidate segment, end points included."""
-    sample_threshold: float = 0.05
-    """A sample counts as supporting when its PAF . direction exceeds this."""
-    min_fraction: float = 0.8
-    """Accept a pair when more than this fraction of its samples support it (OpenPose: 0.95)."""
-    long_limb_penalty: bool = True
-    """Add ``min(0.5 * H / length_px - 1, 0)`` to the pair score, H the image height."""
-    min_keypoints: int = 4
-    """Drop instances with fewer keypoints (PnP needs 4; OpenPose uses 3)."""
-    min_mean_score: float = 0.0
-    """Drop instances whose score / num_keypoints is below this (OpenPose: 0.4)."""
-    stride: int = 8
-    """Input pixels per map cell."""
+from kppaf_core.inference.peaks import Peaks, global_maxima
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: == is identity; compare the fields
@@ -273,92 +253,6 @@ def group(
     assembled = _assemble(connections, edges.tolist(), peaks.score.astype(np.float64).tolist(), len(peaks),
                           num_keypoints)
     return _finish(peaks, assembled, cfg)
-
-
-def group_reference(
-    peaks: Peaks,
-    pafs: np.ndarray,
-    edges: np.ndarray,
-    num_keypoints: int,
-    *,
-    cfg: GroupConfig = GroupConfig(),
-    image_hw: tuple[int, int] | None = None,
-) -> list[Instance]:
-    """``group`` written for clarity, one candidate pair and one sample at a time (the benchmark's baseline
-    and the test oracle). Same inputs, outputs and rules."""
-    pafs, edges, (image_h, _) = _check_inputs(peaks, pafs, edges, num_keypoints, cfg, image_hw)
-    _, hm, wm = pafs.shape
-    n = cfg.num_samples
-    half = cfg.stride / 2 - 0.5
-
-    def candidates(k: int) -> list[int]:
-        return [p for p in range(len(peaks)) if int(peaks.kp[p]) == k]
-
-    connections = []
-    for e, (ka, kb) in enumerate(edges.tolist()):
-        scored = []
-        for a in candidates(ka):
-            for b in candidates(kb):
-                xa, ya = ((float(v) - half) / cfg.stride for v in peaks.uv_px[a])
-                xb, yb = ((float(v) - half) / cfg.stride for v in peaks.uv_px[b])
-                length = math.hypot(xb - xa, yb - ya)
-                if length <= 1e-9:
-                    continue
-                ux, uy = (xb - xa) / length, (yb - ya) / length
-                dots = []
-                for step in range(n):
-                    t = step / (n - 1)
-                    col = min(max(math.floor(xa + t * (xb - xa) + 0.5), 0), wm - 1)
-                    row = min(max(math.floor(ya + t * (yb - ya) + 0.5), 0), hm - 1)
-                    dots.append(float(pafs[2 * e, row, col]) * ux + float(pafs[2 * e + 1, row, col]) * uy)
-                score = sum(dots) / n
-                if cfg.long_limb_penalty:
-                    score += min(0.5 * image_h / (length * cfg.stride) - 1.0, 0.0)
-                support = sum(1 for v in dots if v > cfg.sample_threshold)
-                if support > cfg.min_fraction * n and score > 0:
-                    scored.append((score, a, b))
-        scored.sort(key=lambda c: (-c[0], c[1], c[2]))
-        taken_a: set[int] = set()
-        taken_b: set[int] = set()
-        for score, a, b in scored:
-            if a not in taken_a and b not in taken_b:
-                taken_a.add(a)
-                taken_b.add(b)
-                connections.append((ka, kb, a, b, score))
-
-    # Each instance: {keypoint type: peak index} and its score.
-    instances: list[dict] = []
-    for ka, kb, a, b, score in connections:
-        holders = [inst for inst in instances if a in inst["parts"].values() or b in inst["parts"].values()]
-        if not holders:
-            instances.append({"parts": {ka: a, kb: b},
-                              "score": float(peaks.score[a]) + float(peaks.score[b]) + score})
-        elif len(holders) == 1:
-            inst = holders[0]
-            parts = inst["parts"]
-            if parts.get(ka) == a and parts.get(kb) == b:
-                inst["score"] += score
-            else:
-                k_free, p_free = (kb, b) if parts.get(ka) == a else (ka, a)
-                if k_free not in parts:
-                    parts[k_free] = p_free
-                    inst["score"] += float(peaks.score[p_free]) + score
-        else:
-            first, second = sorted(holders, key=lambda inst: instances.index(inst))
-            if not set(first["parts"]) & set(second["parts"]):
-                first["parts"].update(second["parts"])
-                first["score"] += second["score"] + score
-                instances.remove(second)
-
-    out = []
-    for inst in instances:
-        count = len(inst["parts"])
-        if count < cfg.min_keypoints or inst["score"] / count < cfg.min_mean_score:
-            continue
-        slots = [inst["parts"].get(k, -1) for k in range(num_keypoints)]
-        out.append(_make_instance(peaks, slots, inst["score"]))
-    out.sort(key=lambda inst: -inst.score)
-    return out
 
 
 def heatmaps_only(heatmaps: np.ndarray, *, cfg: PeakConfig = PeakConfig()) -> list[Instance]:

@@ -9,6 +9,9 @@ neighbour of any cell is a fixed offset in the flat array (no border special cas
 Sub-cell refinement fits a parabola to the log of the peak and its two neighbours on each axis: a Gaussian
 blob is a parabola in log space, so the fit is exact for the labels the network is trained on; the offset is
 clipped to half a cell.
+
+``kppaf_core.reference.find_peaks_reference`` is ``find_peaks`` written one cell at a time, which the tests
+hold it to.
 """
 
 from __future__ import annotations
@@ -17,23 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kppaf_core.config import PeakConfig
 from kppaf_core.geometry import cell_centre_px
 
 # Values are clamped to this before the log, so that a zero neighbour gives a large but finite curvature.
 _LOG_FLOOR = 1e-6
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
-
-
-@dataclass(frozen=True)
-class PeakConfig:
-    """Options of ``find_peaks``."""
-
-    threshold: float = 0.1
-    """Keep local maxima strictly above this heatmap value (OpenPose itself uses 0.05)."""
-    refine: bool = True
-    """Refine each peak below one cell with a parabola on log values per axis."""
-    stride: int = 8
-    """Input pixels per heatmap cell."""
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: == is identity; compare the fields
@@ -169,56 +161,3 @@ def global_maxima(heatmaps: np.ndarray, *, cfg: PeakConfig = PeakConfig()) -> Pe
     flat = flat[buf.ravel()[flat] > cfg.threshold]
     return _to_peaks(buf, flat, hm, cfg)
 
-
-def find_peaks_reference(heatmaps: np.ndarray, *, cfg: PeakConfig = PeakConfig()) -> Peaks:
-    """``find_peaks`` written for clarity, one cell at a time (the benchmark's baseline and the test oracle).
-
-    Same inputs, outputs and rules: a cell is a candidate when it is above the threshold and no neighbour is
-    higher; on a plateau the first maximum in raster order wins; each axis is refined by a parabola on the
-    log values of the peak and its two neighbours.
-    """
-    heatmaps = _check_heatmaps(heatmaps)
-    k_count, hm, wm = heatmaps.shape
-    h = np.asarray(heatmaps, dtype=np.float32)
-
-    def value(k: int, i: int, j: int) -> float:
-        return float(h[k, i, j]) if 0 <= i < hm and 0 <= j < wm else float("-inf")
-
-    def is_max(k: int, i: int, j: int) -> bool:
-        v = value(k, i, j)
-        return all(value(k, i + di, j + dj) <= v for di in (-1, 0, 1) for dj in (-1, 0, 1))
-
-    def offset(lo: float, c: float, hi: float) -> float:
-        if lo == float("-inf") or hi == float("-inf"):
-            return 0.0
-        l_lo, l_c, l_hi = (float(np.log(max(x, _LOG_FLOOR))) for x in (lo, c, hi))
-        curv = l_lo - 2 * l_c + l_hi
-        if not curv < 0:
-            return 0.0
-        return min(max(0.5 * (l_lo - l_hi) / curv, -0.5), 0.5)
-
-    threshold = float(np.float32(cfg.threshold))  # compared in float32, as find_peaks does
-    found = []
-    for k in range(k_count):
-        for i in range(hm):
-            for j in range(wm):
-                v = value(k, i, j)
-                if not v > threshold or not is_max(k, i, j):
-                    continue
-                earlier = [(i - 1, j - 1), (i - 1, j), (i - 1, j + 1), (i, j - 1)]
-                if any(value(k, a, b) == v and is_max(k, a, b) for a, b in earlier):
-                    continue
-                x, y = float(j), float(i)
-                if cfg.refine:
-                    x += offset(value(k, i, j - 1), v, value(k, i, j + 1))
-                    y += offset(value(k, i - 1, j), v, value(k, i + 1, j))
-                found.append((k, -v, i, j, x, y, v))
-    found.sort(key=lambda f: (f[0], f[1], f[2], f[3]))
-    if not found:
-        return Peaks.empty()
-    s = cfg.stride / 2 - 0.5
-    return Peaks(
-        np.array([f[0] for f in found], dtype=np.int64),
-        np.array([[f[4] * cfg.stride + s, f[5] * cfg.stride + s] for f in found], dtype=np.float64),
-        np.array([f[6] for f in found], dtype=np.float32),
-    )

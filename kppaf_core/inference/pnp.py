@@ -16,30 +16,9 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from kppaf_core.config import PnPConfig
 from kppaf_core.geometry import project_cam, rigid
-
 from kppaf_core.inference.grouping import Instance
-
-Method = Literal["sqpnp", "epnp", "ap3p"]
-
-
-@dataclass(frozen=True)
-class PnPConfig:
-    """Options of ``solve_pnp``."""
-
-    method: Method = "sqpnp"
-    """``"sqpnp"``: SQPnP on all points if all are inliers, else AP3P-RANSAC and an SQPnP fit on its inliers;
-    ``"epnp"``/``"ap3p"``: OpenCV's RANSAC with that flag."""
-    reproj_threshold_px: float = 8.0
-    """A point is an inlier when it reprojects within this many pixels."""
-    iterations: int = 100
-    """Most RANSAC iterations."""
-    confidence: float = 0.99
-    """RANSAC stops early once it is this sure to have drawn an all-inlier sample."""
-    refine: bool = True
-    """Levenberg-Marquardt refinement of the reprojection error on the inliers."""
-    min_keypoints: int = 4
-    """Fewer finite correspondences than this give no pose."""
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: == is identity; compare the fields

@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from kppaf_core.learning.config import DecodeConfig
+from kppaf_core.config import DecodeConfig
 from kppaf_core.geometry import apply_affine, cell_centre_px, invert, px_to_cell
 from kppaf_core.learning.dataset import ObjectSpec, channel_slices, letterbox
 from kppaf_core.inference.grouping import group, heatmaps_only

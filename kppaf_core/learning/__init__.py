@@ -1,1 +1,1 @@
-"""Learning: training labels, the dataset, the network, the configs, checkpoints and the training loop."""
+"""Learning: training labels, the dataset, the network, checkpoints and training (configs: kppaf_core.config)."""

@@ -15,7 +15,7 @@ from typing import Any
 
 from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.atomic import atomic_open
-from kppaf_core.learning.config import DecodeConfig, RunConfig, from_dict, to_dict
+from kppaf_core.config import DecodeConfig, RunConfig, from_dict, to_dict
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT_VERSION = 1

@@ -20,21 +20,19 @@ trained with): callers pass RGB in ``[0, 1]``.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import re
 from collections import OrderedDict
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Mapping
 
 import torch
 from torch import nn
 
+from kppaf_core.config import STRIDE, ModelConfig
+
 log = logging.getLogger(__name__)
 
-Backbone = Literal["vgg19", "mobilenet"]
-STRIDE = 8
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -60,88 +58,6 @@ _MOBILENET_LAYOUT: tuple[tuple[int, int, int, int], ...] = (
     (6, 96, 3, 1),
 )
 _MOBILENET_STEM = 32
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """The network's architecture. Saved inside every checkpoint (as :meth:`to_dict`)."""
-
-    num_keypoints: int = 8
-    """Keypoints per object class (the paper: 8)."""
-    num_edges: int = 12
-    """PAF edges per object class (the paper: 12); each edge has an x and a y channel."""
-    num_classes: int = 1
-    """Object classes predicted by one network (the paper found one network per class best)."""
-    backbone: Backbone = "vgg19"
-    """Feature extractor: ``vgg19`` (OpenPose's first 10 VGG-19 convs + 2) or ``mobilenet`` (lighter)."""
-    width_mult: float = 1.0
-    """Scales every channel count (rounded to a multiple of 8); e.g. 0.25 for a model that trains on a CPU."""
-    stages: int = 6
-    """Prediction stages: 1 first stage + ``stages - 1`` refinement stages (OpenPose: 6)."""
-    stage_channels: int = 128
-    """Channels of the convs inside each stage (OpenPose: 128), before ``width_mult``."""
-    refine_kernel: int = 7
-    """Kernel size of the refinement stages' convs (OpenPose: 7; 3 is much faster)."""
-    batch_norm: bool = False
-    """Batch normalisation after every hidden conv (OpenPose has none; helps ``mobilenet`` from scratch)."""
-
-    def __post_init__(self) -> None:
-        for name in ("num_keypoints", "num_edges", "num_classes", "stages", "stage_channels"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"ModelConfig.{name} should be an int >= 1, got {value!r}")
-        if self.backbone not in ("vgg19", "mobilenet"):
-            raise ValueError(f"ModelConfig.backbone should be 'vgg19' or 'mobilenet', got {self.backbone!r}")
-        if not isinstance(self.width_mult, (int, float)) or not 0 < self.width_mult <= 4:
-            raise ValueError(f"ModelConfig.width_mult should be in (0, 4], got {self.width_mult!r}")
-        k = self.refine_kernel
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1 or k % 2 == 0:
-            raise ValueError(f"ModelConfig.refine_kernel should be an odd int >= 1, got {k!r}")
-
-    @property
-    def heatmap_channels(self) -> int:
-        """``K*C + 1``: one heatmap per keypoint and class, plus the background channel."""
-        return self.num_keypoints * self.num_classes + 1
-
-    @property
-    def paf_channels(self) -> int:
-        """``2*E*C``: an x and a y channel per edge and class."""
-        return 2 * self.num_edges * self.num_classes
-
-    @property
-    def stride(self) -> int:
-        """Input pixels per output cell (8)."""
-        return STRIDE
-
-    @classmethod
-    def paper(cls, **overrides: Any) -> ModelConfig:
-        """OpenPose as in the paper: VGG-19 backbone at full width, 6 stages, 7x7 refinement convs."""
-        base = cls(backbone="vgg19", width_mult=1.0, stages=6, refine_kernel=7, batch_norm=False)
-        return dataclasses.replace(base, **overrides)
-
-    @classmethod
-    def small(cls, **overrides: Any) -> ModelConfig:
-        """A model that trains on a CPU: MobileNet backbone at width 0.25 with batch norm, 3 stages, 3x3
-        refinement convs; about 0.35 M parameters (the paper's model: 51 M).
-
-        A forward and backward pass of 8 images at 256x192 took about 0.4 s on one core of a shared 2-core
-        machine (single-threaded; with 2 threads it was erratic while other processes competed for the cores).
-        """
-        base = cls(backbone="mobilenet", width_mult=0.25, stages=3, refine_kernel=3, batch_norm=True)
-        return dataclasses.replace(base, **overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain types only, so that checkpoints load with ``torch.load(..., weights_only=True)``."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> ModelConfig:
-        """The inverse of :meth:`to_dict`; unknown keys are an error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown ModelConfig fields {unknown}; known: {sorted(names)}")
-        return cls(**d)
 
 
 def _scaled(channels: int, width_mult: float) -> int:

@@ -23,7 +23,7 @@ import numpy as np
 
 from kppaf_core.learning import checkpoint as ckpt
 from kppaf_core.objects import keypoint_set as kps
-from kppaf_core.learning.config import RunConfig, to_dict
+from kppaf_core.config import RunConfig, to_dict
 from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
 
 log = logging.getLogger(__name__)

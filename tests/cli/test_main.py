@@ -26,7 +26,7 @@ def readme_blocks() -> list[str]:
     return re.findall(r"```bash\n(.*?)```", (REPO / "README.md").read_text(), flags=re.S)
 
 
-@pytest.mark.parametrize("command", sorted([*COMMANDS, "train"]))
+@pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_every_subcommand_has_help(command):
     result = kppaf(command, "--help")
     assert result.returncode == 0, result.stderr
@@ -36,7 +36,7 @@ def test_every_subcommand_has_help(command):
 def test_top_level_help_lists_the_subcommands():
     result = kppaf("--help")
     assert result.returncode == 0
-    for command in ("fps", "validate", "export", "symmetries", "dataset"):
+    for command in ("fps", "validate", "export", "symmetries", "dataset", "train", "synth"):
         assert command in result.stdout
 
 
@@ -186,3 +186,56 @@ def test_symmetries_of_the_real_can_is_continuous():
     result = kppaf("symmetries", ycb_mesh("002_master_chef_can"))
     assert result.returncode == 0, result.stderr
     assert "continuous axis [+0.0000 +0.0000 +1.0000]" in result.stdout
+
+
+def test_decoder_flags_accept_exactly_the_config_ranges():
+    # The command line only names the decoder knobs: what it accepts is the config's range, nothing else
+    # (it used to write its own ranges, and the inspection page others).
+    from kppaf_core.cli.main import DecodeOptions
+    from kppaf_core.config import (DECODE_KNOBS, DecodeConfig, PeakConfig, field_range, knob_is_integer, knob_range,
+                                   knob_values)
+
+    assert knob_range("peak_threshold") == field_range(PeakConfig, "threshold")
+    base = DecodeConfig()
+    for name in DECODE_KNOBS:
+        rng = knob_range(name)
+        edges = [v for v in (rng.lo, rng.hi) if v is not None]
+        step = 1 if knob_is_integer(name) else 0.5
+        probes = sorted({*edges, *(v + d for v in edges for d in (-step, step)), 4})
+        for v in probes:
+            opts = DecodeOptions(**{name: v})
+            if rng.contains(v):
+                assert knob_values(opts.apply(base))[name] == v
+            else:
+                with pytest.raises(ValueError, match=rf"^--{name.replace('_', '-')}\S* {v}: should be in"):
+                    opts.apply(base)
+    with pytest.raises(ValueError, match=r"peaks\.threshold 1\.0: should be in \[0, 1\)"):
+        PeakConfig(threshold=1.0)
+    # The old flag name of the PnP-RANSAC threshold still works and sets the same knob.
+    opts = tyro_parse_decode(["--reproj-threshold", "12"])
+    assert knob_values(opts.apply(base))["ransac_threshold_px"] == 12.0
+
+
+def tyro_parse_decode(args: list[str]):
+    import tyro
+
+    from kppaf_core.cli.main import DecodeOptions
+
+    return tyro.cli(DecodeOptions, args=args)
+
+
+def test_bad_config_values_exit_2_naming_the_option(tmp_path):
+    def flat(text: str) -> str:  # tyro boxes and wraps the errors of the config options
+        return " ".join(text.replace("\u2502", " ").split())
+
+    model = REPO / "keypoint_sets" / "demo_models" / "box.pt"
+    result = kppaf("slim", model, "--out", tmp_path / "x.pt", "--peak-threshold", "1.5")
+    assert result.returncode == 2 and "error: --peak-threshold 1.5: should be in [0, 1)" in result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "x.pt").exists()
+    result = kppaf("train", "--out", tmp_path / "run", "--decode.peaks.threshold", "1")
+    assert result.returncode == 2 and "peaks.threshold 1.0: should be in [0, 1)" in flat(result.stderr)
+    assert "Traceback" not in result.stderr and not (tmp_path / "run").exists()
+    result = kppaf("synth", "--keypoints", REPO / "keypoint_sets" / "box.json", "--out", tmp_path / "ds",
+                   "--frames", "2", "--render.test-fraction", "1")
+    assert result.returncode == 2 and "render.test_fraction 1.0: should be in [0, 1)" in flat(result.stderr)
+    assert "Traceback" not in result.stderr and not (tmp_path / "ds").exists()

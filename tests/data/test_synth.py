@@ -17,7 +17,8 @@ from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.data import render
 from kppaf_core.data.bop import BopDataset
 from kppaf_core.objects.mesh import bounds_info, load_mesh
-from kppaf_core.data.synth import SynthConfig, SynthError, frame_location, synthesize
+from kppaf_core.config import SynthConfig
+from kppaf_core.data.synth import SynthError, frame_location, synthesize
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = [REPO / "keypoint_sets" / f"{name}.json" for name in ("box", "can", "bowl")]
@@ -177,7 +178,7 @@ def test_resume_keeps_frames_and_equals_a_fresh_run(dataset: tuple[Path, object]
 def test_killed_run_leaves_valid_json_and_resumes(dataset: tuple[Path, object], tmp_path: Path) -> None:
     fresh, _ = dataset
     out = tmp_path / "ds"
-    code = ("from kppaf_core.data.synth import SynthConfig, synthesize\n"
+    code = ("from kppaf_core.config import SynthConfig\nfrom kppaf_core.data.synth import synthesize\n"
             f"synthesize({[str(p) for p in DEMO]!r}, {str(out)!r}, frames=10_000, seed=0, cfg={CFG!r})\n")
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO)
     try:

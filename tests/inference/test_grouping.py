@@ -8,8 +8,10 @@ import pytest
 from kppaf_core.inference import grouping as grouping_module
 from kppaf_core.geometry import project
 from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, rotation, synthetic_maps
-from kppaf_core.inference.grouping import GroupConfig, Instance, group, group_reference, heatmaps_only
-from kppaf_core.inference.peaks import PeakConfig, Peaks, find_peaks
+from kppaf_core.config import GroupConfig, PeakConfig
+from kppaf_core.inference.grouping import Instance, group, heatmaps_only
+from kppaf_core.inference.peaks import Peaks, find_peaks
+from kppaf_core.reference import group_reference
 
 K_CAM = np.array([[600.0, 0, 319.5], [0, 600, 239.5], [0, 0, 1]])
 MAP_HW = (60, 80)

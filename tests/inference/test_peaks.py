@@ -7,7 +7,9 @@ import pytest
 
 from kppaf_core.inference import peaks as peaks_module
 from kppaf_core.cli.bench_decode import synthetic_maps
-from kppaf_core.inference.peaks import PeakConfig, find_peaks, find_peaks_reference, global_maxima
+from kppaf_core.config import PeakConfig
+from kppaf_core.inference.peaks import find_peaks, global_maxima
+from kppaf_core.reference import find_peaks_reference
 
 STRIDE = 8
 

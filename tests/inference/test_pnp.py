@@ -10,7 +10,8 @@ from kppaf_core.geometry import project
 from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, noisy_scene, rotation, synthetic_maps
 from kppaf_core.inference.grouping import Instance, group
 from kppaf_core.inference.peaks import find_peaks
-from kppaf_core.inference.pnp import PnPConfig, PnPResult, solve_instances, solve_pnp
+from kppaf_core.config import PnPConfig
+from kppaf_core.inference.pnp import PnPResult, solve_instances, solve_pnp
 
 K_CAM = np.array([[600.0, 0, 319.5], [0, 600, 239.5], [0, 0, 1]])  # 640 x 480
 PTS = box_keypoints_mm()

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kppaf_core.learning.config import DecodeConfig
+from kppaf_core.config import DecodeConfig
 from kppaf_core.geometry import apply_affine
 from kppaf_core.learning.dataset import letterbox
 from kppaf_core.inference.predict import Predictor, resample_maps, scaled_hw

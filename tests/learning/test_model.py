@@ -8,9 +8,9 @@ import pytest
 import torch
 from torch import nn
 
+from kppaf_core.config import ModelConfig
 from kppaf_core.learning.model import (
     IMAGENET_MEAN,
-    ModelConfig,
     OpenPoseNet,
     count_parameters,
     load_backbone_weights,

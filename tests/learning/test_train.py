@@ -17,9 +17,7 @@ import pytest
 
 from kppaf_core.learning import checkpoint as ckpt
 from kppaf_core.data.bop import BopDataset
-from kppaf_core.learning.config import RunConfig, TrainConfig, from_dict, to_dict
-from kppaf_core.learning.dataset import DataConfig
-from kppaf_core.learning.model import ModelConfig
+from kppaf_core.config import DataConfig, ModelConfig, RunConfig, TrainConfig, from_dict, to_dict
 
 TINY_MODEL = ModelConfig.small(width_mult=0.25, stages=2)
 TINY_DATA = DataConfig(input_hw=(96, 128))

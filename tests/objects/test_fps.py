@@ -7,9 +7,9 @@ from conftest import ycb_mesh
 from scipy.spatial.distance import pdist
 
 from kppaf_core.objects import keypoint_set as kps
-from kppaf_core.cli.bench import fps_reference
 from kppaf_core.objects.fps import centre_of, farthest_point_sampling, fps_keypoint_set, fps_keypoints
 from kppaf_core.objects.mesh import keypoint_problems, load_mesh, sample_surface, surface_distance
+from kppaf_core.reference import fps_reference
 
 
 def test_matches_the_plain_reference():

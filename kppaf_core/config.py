@@ -1,0 +1,653 @@
+"""Every stage's configuration, in one leaf module: a frozen dataclass per stage, and the allowed range of
+each numeric field with it.
+
+Standard library only (no numpy, no torch), so that anything may import it cheaply: the command line builds
+its options from these classes with tyro, the web API its schema and the authoring app its inputs, and each
+only maps its own names onto the fields. The range of a numeric field is in its ``dataclasses.field``
+metadata (``field_range``); ``__post_init__`` checks every field against it and raises a ``ValueError``
+naming the field, e.g. ``peaks.threshold 1.5: should be in [0, 1)``.
+
+The decoder's user-facing knobs (the inspection page's sliders, the command line's decoder flags) are one
+table, ``DECODE_KNOBS``: knob name -> (stage, field) of ``DecodeConfig``; ``knob_range``, ``knob_values``
+and ``with_knobs`` read and set them through it.
+
+``to_dict`` / ``from_dict`` turn a (nested) config into plain dicts, lists and scalars and back: checkpoints
+store configs this way, by field name (so that they load with ``torch.load(..., weights_only=True)`` and do
+not depend on where the classes are defined).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, Mapping
+
+__all__ = [
+    "STRIDE", "Range", "field_range", "to_dict", "from_dict",
+    "PeakConfig", "GroupConfig", "PnPConfig", "DecodeConfig",
+    "LabelConfig", "ModelConfig", "DataConfig", "TrainConfig", "RunConfig", "SynthConfig",
+    "DECODE_KNOBS", "knob_range", "knob_is_integer", "knob_values", "with_knobs",
+]
+
+STRIDE = 8
+"""Input pixels per output cell of the network (OpenPose's stride)."""
+
+Backbone = Literal["vgg19", "mobilenet"]
+Method = Literal["sqpnp", "epnp", "ap3p"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Ranges
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval of allowed values; ``None`` leaves that side unbounded (and open).
+
+    >>> Range(0, 1, hi_open=True).text()
+    '[0, 1)'
+    >>> Range(0, None, lo_open=True).pydantic_kwargs()
+    {'gt': 0}
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` (a finite real number) lies in the interval."""
+        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
+            return False
+        if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
+            return False
+        return True
+
+    def check(self, value: Any, name: str) -> None:
+        """Raise ``ValueError`` naming ``name`` unless ``value`` is a finite real number in the interval."""
+        ok = (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+              and self.contains(value))
+        if not ok:
+            raise ValueError(f"{name} {value!r}: should be in {self.text()}")
+
+    def pydantic_kwargs(self) -> dict[str, float]:
+        """The bounds as ``pydantic.Field`` arguments (``ge``/``gt``/``le``/``lt``)."""
+        out: dict[str, float] = {}
+        if self.lo is not None:
+            out["gt" if self.lo_open else "ge"] = self.lo
+        if self.hi is not None:
+            out["lt" if self.hi_open else "le"] = self.hi
+        return out
+
+    def text(self) -> str:
+        """Interval notation, e.g. ``[0, 1)`` or ``(0, inf)``."""
+        lo = "(-inf" if self.lo is None else f"{'(' if self.lo_open else '['}{self.lo:g}"
+        hi = "inf)" if self.hi is None else f"{self.hi:g}{')' if self.hi_open else ']'}"
+        return f"{lo}, {hi}"
+
+
+_RANGE = "range"
+_INTEGER = "integer"
+_PAIR = "pair"
+
+
+def _num(default: Any, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+         hi_open: bool = False, integer: bool = False, pair: bool = False) -> Any:
+    """A dataclass field with its range (for a tuple field: the range of each element). ``integer``: the
+    values must be integers; ``pair``: a (low, high) pair with low <= high."""
+    meta = {_RANGE: Range(lo, hi, lo_open, hi_open), _INTEGER: integer, _PAIR: pair}
+    return field(default=default, metadata=meta)
+
+
+def field_range(cls: type, field_name: str) -> Range:
+    """The allowed range of a numeric field of a config class (of each element, for a tuple field).
+
+    >>> field_range(PeakConfig, "threshold").text()
+    '[0, 1)'
+    """
+    for f in dataclasses.fields(cls):
+        if f.name == field_name:
+            if _RANGE not in f.metadata:
+                raise ValueError(f"{cls.__name__}.{field_name} has no range (not a numeric field)")
+            return f.metadata[_RANGE]
+    raise ValueError(f"{cls.__name__} has no field {field_name!r}; fields: {[f.name for f in dataclasses.fields(cls)]}")
+
+
+def _check_value(value: Any, name: str, rng: Range, integer: bool) -> int | float:
+    """``value`` checked against ``rng`` (and to be an integer), as a plain int or float."""
+    if integer:
+        # Integral floats (2.0, e.g. from JSON written elsewhere) pass as ints; 2.5 and True do not.
+        if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                or not (isinstance(value, numbers.Integral) or float(value).is_integer())):
+            raise ValueError(f"{name} {value!r}: should be an integer in {rng.text()}")
+        value = int(value)
+    rng.check(value, name)
+    return int(value) if integer else float(value)
+
+
+def _check_fields(cfg: Any, prefix: str) -> None:
+    """Check every field of ``cfg`` that carries a range, naming it ``prefix.field``; the values are stored
+    back as plain ints and floats (tuple fields as tuples), e.g. numpy scalars or JSON lists."""
+    for f in dataclasses.fields(cfg):
+        if _RANGE not in f.metadata:
+            continue
+        name = f"{prefix}.{f.name}"
+        value = getattr(cfg, f.name)
+        if value is None:  # Optional fields (``int | None``): None means "not set"
+            continue
+        rng, integer = f.metadata[_RANGE], f.metadata[_INTEGER]
+        if isinstance(f.default, tuple):
+            if not isinstance(value, (tuple, list)):
+                raise ValueError(f"{name} {value!r}: should be a sequence of numbers in {rng.text()}")
+            items = tuple(_check_value(v, name, rng, integer) for v in value)
+            if f.metadata[_PAIR]:
+                if len(items) != 2:
+                    raise ValueError(f"{name} {value!r}: should be a (low, high) pair")
+                if items[0] > items[1]:
+                    raise ValueError(f"{name} {value!r}: low {items[0]:g} is above high {items[1]:g}")
+            object.__setattr__(cfg, f.name, items)
+        else:
+            object.__setattr__(cfg, f.name, _check_value(value, name, rng, integer))
+
+
+def _check_choice(cfg: Any, prefix: str, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(cfg, name)
+    if value not in choices:
+        raise ValueError(f"{prefix}.{name} {value!r}: should be one of {', '.join(map(repr, choices))}")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Decoding: peaks -> grouping -> PnP
+
+
+@dataclass(frozen=True)
+class PeakConfig:
+    """Options of ``find_peaks``."""
+
+    # Heatmap labels lie in [0, 1] and a peak must be strictly above the threshold: a threshold of 1 would
+    # keep only the network's overshoot past the largest label value, never a real keypoint, so 1 is out.
+    threshold: float = _num(0.1, 0.0, 1.0, hi_open=True)
+    """Keep local maxima strictly above this heatmap value (OpenPose itself uses 0.05)."""
+    refine: bool = True
+    """Refine each peak below one cell with a parabola on log values per axis."""
+    stride: int = _num(STRIDE, 1, None, integer=True)
+    """Input pixels per heatmap cell."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "peaks")
+
+
+@dataclass(frozen=True)
+class GroupConfig:
+    """Options of ``group``; defaults follow the tensorboy OpenPose port and the paper."""
+
+    num_samples: int = _num(10, 2, None, integer=True)
+    """Points sampled on each candidate segment, end points included."""
+    # PAF . direction of unit vectors lies in [-1, 1]; a sample must exceed the threshold, so 1 is out.
+    sample_threshold: float = _num(0.05, -1.0, 1.0, hi_open=True)
+    """A sample counts as supporting when its PAF . direction exceeds this."""
+    # "More than this fraction": at 1 no pair could ever be accepted.
+    min_fraction: float = _num(0.8, 0.0, 1.0, hi_open=True)
+    """Accept a pair when more than this fraction of its samples support it (OpenPose: 0.95)."""
+    long_limb_penalty: bool = True
+    """Add ``min(0.5 * H / length_px - 1, 0)`` to the pair score, H the image height."""
+    min_keypoints: int = _num(4, 1, None, integer=True)
+    """Drop instances with fewer keypoints (PnP needs 4; OpenPose uses 3)."""
+    # Pair scores may be negative (the long-limb penalty), so any finite mean score is a valid cut.
+    min_mean_score: float = _num(0.0)
+    """Drop instances whose score / num_keypoints is below this (OpenPose: 0.4)."""
+    stride: int = _num(STRIDE, 1, None, integer=True)
+    """Input pixels per map cell."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "group")
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    """Options of ``solve_pnp``."""
+
+    method: Method = "sqpnp"
+    """``"sqpnp"``: SQPnP on all points if all are inliers, else AP3P-RANSAC and an SQPnP fit on its inliers;
+    ``"epnp"``/``"ap3p"``: OpenCV's RANSAC with that flag."""
+    reproj_threshold_px: float = _num(8.0, 0.0, None, lo_open=True)
+    """A point is an inlier when it reprojects within this many pixels."""
+    iterations: int = _num(100, 1, None, integer=True)
+    """Most RANSAC iterations."""
+    confidence: float = _num(0.99, 0.0, 1.0, lo_open=True)
+    """RANSAC stops early once it is this sure to have drawn an all-inlier sample."""
+    refine: bool = True
+    """Levenberg-Marquardt refinement of the reprojection error on the inliers."""
+    min_keypoints: int = _num(4, 1, None, integer=True)
+    """Fewer finite correspondences than this give no pose."""
+
+    def __post_init__(self) -> None:
+        # ``method`` is checked by solve_pnp (its message names cfg.method).
+        _check_fields(self, "pnp")
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Turning network maps into poses."""
+
+    mode: Literal["paf", "heatmaps"] = "paf"
+    """``paf``: peaks grouped into instances with the PAFs; ``heatmaps``: the global maximum of each
+    heatmap, one instance per class (the paper's ablation)."""
+    keep: Literal["best", "all"] = "all"
+    """``all``: every instance that gave a pose (several objects of a class in one image; evaluation then
+    scores the n highest-scored of a class with n ground truths); ``best``: one instance per class, the
+    best PnP (datasets that show each object at most once, such as YCB-V)."""
+    peaks: PeakConfig = field(default_factory=PeakConfig)
+    group: GroupConfig = field(default_factory=GroupConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    scales: tuple[float, ...] = _num((1.0,), 0.25, 4.0)
+    """Input scales the network runs at, relative to ``data.input_hw``. The maps of every scale are
+    resampled onto the grid of ``data.input_hw`` and averaged before decoding (OpenPose's multi-scale
+    search); each scale costs one network pass."""
+
+    def __post_init__(self) -> None:
+        _check_choice(self, "decode", "mode", ("paf", "heatmaps"))
+        _check_choice(self, "decode", "keep", ("best", "all"))
+        if not isinstance(self.scales, (tuple, list)) or not self.scales:
+            raise ValueError(f"decode.scales {self.scales!r}: give one or more scales in "
+                             f"{field_range(DecodeConfig, 'scales').text()}")
+        _check_fields(self, "decode")
+
+
+DECODE_KNOBS: dict[str, tuple[str, str]] = {
+    "peak_threshold": ("peaks", "threshold"),
+    "paf_score_threshold": ("group", "sample_threshold"),
+    "min_fraction": ("group", "min_fraction"),
+    "min_keypoints": ("group", "min_keypoints"),
+    "ransac_threshold_px": ("pnp", "reproj_threshold_px"),
+}
+"""The decoder's user-facing knobs: name (the web API's and the command line's) -> (stage, field) of
+``DecodeConfig``. ``mode``, ``keep`` and ``scales`` are ``DecodeConfig``'s own fields, under those names."""
+
+_STAGES: dict[str, type] = {"peaks": PeakConfig, "group": GroupConfig, "pnp": PnPConfig}
+
+
+def _knob(name: str) -> tuple[str, str]:
+    if name not in DECODE_KNOBS:
+        raise ValueError(f"unknown decoder knob {name!r}; known: {sorted(DECODE_KNOBS)}")
+    return DECODE_KNOBS[name]
+
+
+def knob_range(name: str) -> Range:
+    """The allowed range of a decoder knob: its field's.
+
+    >>> knob_range("peak_threshold").text()
+    '[0, 1)'
+    """
+    stage, fname = _knob(name)
+    return field_range(_STAGES[stage], fname)
+
+
+def knob_is_integer(name: str) -> bool:
+    """Whether a decoder knob takes integers (``min_keypoints``)."""
+    stage, fname = _knob(name)
+    return next(f for f in dataclasses.fields(_STAGES[stage]) if f.name == fname).metadata[_INTEGER]
+
+
+def knob_values(cfg: DecodeConfig) -> dict[str, Any]:
+    """The knobs' values in ``cfg``, by knob name, in ``DECODE_KNOBS``' order."""
+    return {name: getattr(getattr(cfg, stage), fname) for name, (stage, fname) in DECODE_KNOBS.items()}
+
+
+def with_knobs(cfg: DecodeConfig, **values: Any) -> DecodeConfig:
+    """``cfg`` with the knobs given set; a value of None leaves that knob as it is.
+
+    >>> with_knobs(DecodeConfig(), peak_threshold=0.3, ransac_threshold_px=12).pnp.reproj_threshold_px
+    12.0
+
+    Raises:
+        ValueError: an unknown knob, or a value out of its range; the message names the knob.
+    """
+    changes: dict[str, dict[str, Any]] = {}
+    for name, value in values.items():
+        stage, fname = _knob(name)
+        if value is None:
+            continue
+        changes.setdefault(stage, {})[fname] = _check_value(value, name, knob_range(name), knob_is_integer(name))
+    if not changes:
+        return cfg
+    return dataclasses.replace(cfg, **{s: dataclasses.replace(getattr(cfg, s), **kw) for s, kw in changes.items()})
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Training: labels, network, data, optimisation
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """How training labels are drawn (OpenPose / tensorboy defaults)."""
+
+    stride: int = _num(STRIDE, 1, None, integer=True)
+    """Output stride of the network: one map cell per ``stride x stride`` input pixels."""
+    sigma_px: float = _num(7.0, 0.0, None, lo_open=True)
+    """Standard deviation of each keypoint's Gaussian blob, in input pixels."""
+    exp_cut: float = _num(4.6052, 0.0, None, lo_open=True)
+    """Heatmap values are 0 where the Gaussian's exponent d^2 / (2 sigma^2) exceeds this (ln 100: 1 %)."""
+    paf_width_cells: float = _num(1.0, 0.0, None)
+    """PAF vectors are set on every cell within this distance of the edge's segment (across it, and past
+    each end), in map cells."""
+    occluded: Literal["keep", "drop"] = "keep"
+    """Occluded keypoints: "keep" labels them anyway; "drop" leaves them (and their edges) out."""
+    occlusion_tol_mm: float = _num(10.0, 0.0, None)
+    """A keypoint counts as occluded where the depth image is closer than its depth by more than this."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "labels")
+        _check_choice(self, "labels", "occluded", ("keep", "drop"))
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The network's architecture. Saved inside every checkpoint (as :meth:`to_dict`)."""
+
+    num_keypoints: int = _num(8, 1, None, integer=True)
+    """Keypoints per object class (the paper: 8)."""
+    num_edges: int = _num(12, 1, None, integer=True)
+    """PAF edges per object class (the paper: 12); each edge has an x and a y channel."""
+    num_classes: int = _num(1, 1, None, integer=True)
+    """Object classes predicted by one network (the paper found one network per class best)."""
+    backbone: Backbone = "vgg19"
+    """Feature extractor: ``vgg19`` (OpenPose's first 10 VGG-19 convs + 2) or ``mobilenet`` (lighter)."""
+    width_mult: float = _num(1.0, 0.0, 4.0, lo_open=True)
+    """Scales every channel count (rounded to a multiple of 8); e.g. 0.25 for a model that trains on a CPU."""
+    stages: int = _num(6, 1, None, integer=True)
+    """Prediction stages: 1 first stage + ``stages - 1`` refinement stages (OpenPose: 6)."""
+    stage_channels: int = _num(128, 1, None, integer=True)
+    """Channels of the convs inside each stage (OpenPose: 128), before ``width_mult``."""
+    refine_kernel: int = _num(7, 1, None, integer=True)
+    """Kernel size of the refinement stages' convs (OpenPose: 7; 3 is much faster); odd."""
+    batch_norm: bool = False
+    """Batch normalisation after every hidden conv (OpenPose has none; helps ``mobilenet`` from scratch)."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "model")
+        _check_choice(self, "model", "backbone", ("vgg19", "mobilenet"))
+        if self.refine_kernel % 2 == 0:
+            raise ValueError(f"model.refine_kernel {self.refine_kernel}: should be odd (same-size padding)")
+
+    @property
+    def heatmap_channels(self) -> int:
+        """``K*C + 1``: one heatmap per keypoint and class, plus the background channel."""
+        return self.num_keypoints * self.num_classes + 1
+
+    @property
+    def paf_channels(self) -> int:
+        """``2*E*C``: an x and a y channel per edge and class."""
+        return 2 * self.num_edges * self.num_classes
+
+    @property
+    def stride(self) -> int:
+        """Input pixels per output cell (8)."""
+        return STRIDE
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> ModelConfig:
+        """OpenPose as in the paper: VGG-19 backbone at full width, 6 stages, 7x7 refinement convs."""
+        base = cls(backbone="vgg19", width_mult=1.0, stages=6, refine_kernel=7, batch_norm=False)
+        return dataclasses.replace(base, **overrides)
+
+    @classmethod
+    def small(cls, **overrides: Any) -> ModelConfig:
+        """A model that trains on a CPU: MobileNet backbone at width 0.25 with batch norm, 3 stages, 3x3
+        refinement convs; about 0.35 M parameters (the paper's model: 51 M).
+
+        A forward and backward pass of 8 images at 256x192 took about 0.4 s on one core of a shared 2-core
+        machine (single-threaded; with 2 threads it was erratic while other processes competed for the cores).
+        """
+        base = cls(backbone="mobilenet", width_mult=0.25, stages=3, refine_kernel=3, batch_norm=True)
+        return dataclasses.replace(base, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types only, so that checkpoints load with ``torch.load(..., weights_only=True)``."""
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ModelConfig:
+        """The inverse of :meth:`to_dict`; unknown keys are an error."""
+        return from_dict(cls, d)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How frames become network inputs."""
+
+    input_hw: tuple[int, int] = _num((240, 320), 1, None, integer=True)
+    """Network input height and width in pixels (multiples of the stride)."""
+    augment: bool = True
+    """Random scale, rotation, translation and colour jitter on training frames."""
+    scale_range: tuple[float, float] = _num((0.8, 1.25), 0.0, None, lo_open=True, pair=True)
+    """Random zoom factor range."""
+    rotate_deg: float = _num(25.0, 0.0, 180.0)
+    """Largest random in-plane rotation, degrees."""
+    translate_frac: float = _num(0.1, 0.0, 1.0)
+    """Largest random shift, as a fraction of the input size."""
+    brightness: float = _num(0.3, 0.0, 1.0)
+    """Colour jitter: largest relative brightness change."""
+    contrast: float = _num(0.3, 0.0, 1.0)
+    """Colour jitter: largest relative contrast change."""
+    saturation: float = _num(0.3, 0.0, 1.0)
+    """Colour jitter: largest relative saturation change."""
+    min_visib_fract: float = _num(0.0, 0.0, 1.0)
+    """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "data")
+        if len(self.input_hw) != 2:
+            raise ValueError(f"data.input_hw {self.input_hw!r}: should be (height, width)")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The optimisation."""
+
+    epochs: int = _num(20, 1, None, integer=True)
+    """Passes over the training frames."""
+    batch_size: int = _num(8, 1, None, integer=True)
+    """Effective (global) batch: split evenly over the processes of a distributed run."""
+    lr: float = _num(1e-3, 0.0, None, lo_open=True)
+    """Peak learning rate of AdamW."""
+    weight_decay: float = _num(1e-4, 0.0, None)
+    """AdamW weight decay."""
+    warmup_steps: int = _num(50, 0, None, integer=True)
+    """Linear warm-up steps before the schedule."""
+    schedule: Literal["cosine", "constant"] = "cosine"
+    """Learning-rate schedule after warm-up."""
+    amp: bool = True
+    """Mixed precision (bfloat16 autocast) on CUDA; ignored on CPU."""
+    num_workers: int = _num(2, 0, None, integer=True)
+    """Data-loading worker processes per training process."""
+    seed: int = _num(0, 0, None, integer=True)
+    """Seed of initialisation, shuffling and augmentation."""
+    max_steps: int | None = _num(None, 1, None, integer=True)
+    """Stop after this many optimiser steps (default: epochs x steps per epoch)."""
+    val_frames: int = _num(32, 0, None, integer=True)
+    """Validation frames scored (AuC) after each epoch; 0 turns validation off."""
+    checkpoint_every: int = _num(100, 1, None, integer=True)
+    """Also write the checkpoint every this many steps (and always at the end of each epoch)."""
+    max_train_frames: int | None = _num(None, 1, None, integer=True)
+    """Use at most this many training frames (a quick look at a large dataset)."""
+    fg_weight: float = _num(1.0, 0.0, None, lo_open=True)
+    """Weight of the squared error on cells near keypoints and edges (label non-zero) against 1 elsewhere;
+    1 is OpenPose's plain MSE. Larger values learn the sparse blobs sooner on a small budget."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "train")
+        _check_choice(self, "train", "schedule", ("cosine", "constant"))
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run needs, apart from the keypoint sets (saved beside it in the checkpoint)."""
+
+    dataset: str
+    """BOP dataset root."""
+    obj_ids: tuple[int, ...] = _num((), 0, None, integer=True)
+    """Object classes the model learns, in channel order."""
+    train_split: str = "train"
+    val_split: str | None = "test"
+    model: ModelConfig = field(default_factory=ModelConfig.small)
+    data: DataConfig = field(default_factory=DataConfig)
+    labels: LabelConfig = field(default_factory=LabelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "run")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Synthetic data
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """How synthetic frames are drawn. The defaults give 640x480 frames with YCB-Video's camera.
+
+    With YCB-V's focal length (about 1067 px) a 10 cm object spans about 300 px at 350 mm and 120 px at
+    900 mm, as the objects of YCB-V's real test images do, so a network trained on these frames sees the
+    object sizes it will meet there. Change ``image_hw`` together with the intrinsics (``scaled``).
+
+    Errors name the fields ``render.*``, as the options of ``kppaf synth`` (``--render.*``) do.
+    """
+
+    image_hw: tuple[int, int] = _num((480, 640), 1, None, integer=True)
+    """Image height and width in pixels."""
+    fx: float = _num(1066.778, 0.0, None, lo_open=True)
+    """Focal length along x, pixels (YCB-V's camera 1)."""
+    fy: float = _num(1067.487, 0.0, None, lo_open=True)
+    """Focal length along y, pixels."""
+    cx: float = _num(312.9869)
+    """Principal point x, pixels."""
+    cy: float = _num(241.3109)
+    """Principal point y, pixels."""
+    distance_mm: tuple[float, float] = _num((350.0, 900.0), 0.0, None, lo_open=True, pair=True)
+    """Range of the distance from the camera to a target's centre (along the optical axis), mm."""
+    max_object_fraction: float = _num(0.8, 0.0, 4.0, lo_open=True)
+    """A target's bounding sphere spans at most this fraction of the image's shorter side: large objects are
+    placed farther than ``distance_mm`` says if they would not fit."""
+    centre_margin: float = _num(0.15, 0.0, 0.5, hi_open=True)
+    """A target's centre projects at least this fraction of the image size from the border (and at least
+    0.6 of its projected radius), so targets stay mostly inside the image."""
+    instances_per_frame: tuple[int, int] = _num((1, 3), 1, None, integer=True, pair=True)
+    """Range of the number of target instances in a frame (inclusive)."""
+    repeat_fraction: float = _num(0.3, 0.0, 1.0)
+    """Fraction of frames that show 2 or more instances of one object (needs ``instances_per_frame`` up to 2
+    or more); the other frames show distinct objects where there are enough of them."""
+    distractors_per_frame: tuple[int, int] = _num((0, 3), 0, None, integer=True, pair=True)
+    """Range of the number of distractors (primitive shapes, not annotated) per frame."""
+    occluder_fraction: float = _num(0.6, 0.0, 1.0)
+    """Fraction of distractors placed between the camera and a target, partly hiding it."""
+    textured_distractor_fraction: float = _num(0.5, 0.0, 1.0)
+    """Fraction of distractors with a procedural pattern instead of a flat colour."""
+    backgrounds_dir: str | None = None
+    """Folder of background images (randomly cropped and resized); None: procedural textures only."""
+    procedural_background_fraction: float = _num(0.0, 0.0, 1.0)
+    """With ``backgrounds_dir``: fraction of frames that still get a procedural background."""
+    ambient: tuple[float, float] = _num((0.2, 0.55), 0.0, None, pair=True)
+    """Range of the ambient light intensity."""
+    diffuse: tuple[float, float] = _num((0.45, 0.9), 0.0, None, pair=True)
+    """Range of the diffuse (directional) light intensity."""
+    light_tint: float = _num(0.15, 0.0, 1.0)
+    """Largest reduction of one colour channel of the light (0: always white light)."""
+    noise_std: tuple[float, float] = _num((0.0, 4.0), 0.0, None, pair=True)
+    """Range of the standard deviation of the Gaussian pixel noise added to the RGB image (grey levels)."""
+    blur_fraction: float = _num(0.2, 0.0, 1.0)
+    """Fraction of frames that get a slight Gaussian blur (sigma 0.4-1 px) before the noise."""
+    depth_scale: float = _num(0.1, 0.0, None, lo_open=True)
+    """Millimetres per unit of the 16-bit depth images (0.1: up to 6.5 m at 0.1 mm)."""
+    # Frame i is a test frame when floor((i+1) f) > floor(i f): at f = 1 there would be no training frame.
+    test_fraction: float = _num(0.2, 0.0, 1.0, hi_open=True)
+    """Fraction of frames in the ``test`` split; frame i is a test frame when floor((i+1) f) > floor(i f)."""
+    min_visib_fract: float = _num(0.1, 0.0, 1.0)
+    """Instances at least this visible are test targets (as BOP19's); every instance stays in scene_gt. A frame
+    is drawn again (a few times) when none of its targets is this visible."""
+    frames_per_scene: int = _num(100, 1, None, integer=True)
+    """Frames per scene folder."""
+    save_every: int = _num(25, 1, None, integer=True)
+    """Write the scene JSON files after this many new frames (and at the end)."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "render")
+        if len(self.image_hw) != 2:
+            raise ValueError(f"render.image_hw {self.image_hw!r}: should be (height, width)")
+        if self.backgrounds_dir is not None and not isinstance(self.backgrounds_dir, str):
+            object.__setattr__(self, "backgrounds_dir", str(self.backgrounds_dir))
+
+    @property
+    def K(self) -> Any:
+        """(3, 3) float64 intrinsics in pixels (a numpy array)."""
+        import numpy as np  # the one numpy use here: imported where used, so this module stays stdlib-only
+
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, image_hw: tuple[int, int]) -> SynthConfig:
+        """The same camera for another image size: focal lengths and principal point scaled with it.
+
+        >>> SynthConfig().scaled((120, 160)).fx
+        266.6945
+        """
+        sized = dataclasses.replace(self, image_hw=image_hw)  # checks image_hw
+        h, w = sized.image_hw
+        sy, sx = h / self.image_hw[0], w / self.image_hw[1]
+        # Pixel centres sit at integer coordinates (OpenCV): the principal point scales about -0.5.
+        return dataclasses.replace(sized, fx=self.fx * sx, fy=self.fy * sy,
+                                   cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Plain-type round trip
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A nested config as plain dicts, lists and scalars."""
+    def plain(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        return v
+
+    return plain(cfg)
+
+
+def from_dict(cls: type, data: Mapping[str, Any]) -> Any:
+    """Rebuild a (nested) config dataclass from ``to_dict``'s output; unknown keys are an error (missing
+    ones take their defaults).
+
+    >>> from_dict(DecodeConfig, to_dict(DecodeConfig(keep="best"))) == DecodeConfig(keep="best")
+    True
+    """
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {unknown}; known: {sorted(names)}")
+    return cls(**{name: _coerce(hints[name], value) for name, value in data.items()})
+
+
+def _coerce(tp: Any, value: Any) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp) and isinstance(value, Mapping):
+        return from_dict(tp, value)
+    if origin is tuple and isinstance(value, (list, tuple)):
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v) for v in value)
+        return tuple(_coerce(a, v) for a, v in zip(args, value))
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            if arg is type(None) and value is None:
+                return None
+        for arg in typing.get_args(tp):
+            if arg is not type(None):
+                return _coerce(arg, value)
+    return value
