@@ -47,10 +47,11 @@ def find_peaks_reference(heatmaps: np.ndarray, *, cfg: PeakConfig = PeakConfig()
     Returns:
         ``Peaks`` as ``find_peaks`` returns them.
 
-    >>> h = np.zeros((2, 6, 8), np.float32); h[0, 2, 3] = 1.0; h[1, 4, 5] = 0.05
-    >>> p = find_peaks_reference(h, cfg=PeakConfig(refine=False))
-    >>> p.kp.tolist(), p.uv_px.tolist()
-    ([0], [[27.5, 19.5]])
+    >>> from kppaf_core.inference.peaks import find_peaks
+    >>> h = np.random.default_rng(0).random((3, 12, 16)).astype(np.float32)
+    >>> slow, fast = find_peaks_reference(h), find_peaks(h)
+    >>> bool(len(slow) > 0 and (slow.kp == fast.kp).all() and np.allclose(slow.uv_px, fast.uv_px))
+    True
     """
     heatmaps = _check_heatmaps(heatmaps)
     k_count, hm, wm = heatmaps.shape
@@ -102,15 +103,8 @@ def find_peaks_reference(heatmaps: np.ndarray, *, cfg: PeakConfig = PeakConfig()
 # --- grouping ------------------------------------------------------------------------------------------------
 
 
-def group_reference(
-    peaks: Peaks,
-    pafs: np.ndarray,
-    edges: np.ndarray,
-    num_keypoints: int,
-    *,
-    cfg: GroupConfig = GroupConfig(),
-    image_hw: tuple[int, int] | None = None,
-) -> list[Instance]:
+def group_reference(peaks: Peaks, pafs: np.ndarray, edges: np.ndarray, num_keypoints: int, *,
+                    cfg: GroupConfig = GroupConfig(), image_hw: tuple[int, int] | None = None) -> list[Instance]:
     """``group`` written for clarity, one candidate pair and one sample at a time (the benchmark's baseline
     and the test oracle). Same inputs, outputs and rules.
 
@@ -198,14 +192,8 @@ def group_reference(
 # --- labels --------------------------------------------------------------------------------------------------
 
 
-def render_labels_reference(
-    uv_px: np.ndarray,
-    visible: np.ndarray,
-    edges: np.ndarray,
-    *,
-    image_hw: tuple[int, int],
-    cfg: LabelConfig = LabelConfig(),
-) -> tuple[np.ndarray, np.ndarray]:
+def render_labels_reference(uv_px: np.ndarray, visible: np.ndarray, edges: np.ndarray, *, image_hw: tuple[int, int],
+                            cfg: LabelConfig = LabelConfig()) -> tuple[np.ndarray, np.ndarray]:
     """``render_labels`` written as a plain loop over cells, in float64, for the tests to compare against.
 
     Same arguments and return values as ``render_labels``: ``uv_px (I, K, 2)``, ``visible (I, K) bool``,

@@ -88,7 +88,8 @@ def draw_pose(rgb: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, vert
 
 
 def prediction_overlay(rgb: np.ndarray, K: np.ndarray, instances: Sequence, objects: Sequence, *,
-                       heatmaps: np.ndarray | None = None, A_in_img: np.ndarray | None = None, stride: int | None = None,
+                       heatmaps: np.ndarray | None = None, A_in_img: np.ndarray | None = None,
+                       stride: int | None = None,
                        ground_truth: Sequence = (), vertices_mm: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """One picture of a frame's result: heatmaps (if given) beneath, each instance's skeleton and pose
     in its own colour, and the ground-truth poses as dashed white boxes. ``heatmaps`` need ``A_in_img`` and

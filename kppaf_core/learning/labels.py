@@ -371,15 +371,9 @@ def keypoint_visibility(
     return visible
 
 
-def label_visibility(
-    uv_px: np.ndarray,
-    z_mm: np.ndarray,
-    image_hw: tuple[int, int],
-    cfg: LabelConfig = LabelConfig(),
-    *,
-    mask_visib: Sequence[np.ndarray] | np.ndarray | None = None,
-    depth_mm: np.ndarray | None = None,
-) -> np.ndarray:
+def label_visibility(uv_px: np.ndarray, z_mm: np.ndarray, image_hw: tuple[int, int], cfg: LabelConfig = LabelConfig(),
+                     *, mask_visib: Sequence[np.ndarray] | np.ndarray | None = None,
+                     depth_mm: np.ndarray | None = None) -> np.ndarray:
     """Which keypoints the labels draw: ``(I, K) bool``. Training (``dataset.PoseDataset``) and
     ``labels_from_poses`` (the authoring app's label preview) both decide with this, so that the preview
     is what the network learns.
