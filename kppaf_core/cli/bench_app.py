@@ -106,5 +106,5 @@ def bench_click(quick: bool = False) -> BenchEntry:
             base = float(np.median(click_times(max(3, n // 4))) * 1e3)
         finally:
             app.stop()
-    return BenchEntry(f"click_to_keypoint_{len(mesh.faces) // 1000}k_faces", value, "ms", 50.0,
+    return BenchEntry(f"click_to_keypoint_{round(len(mesh.faces) / 1000)}k_faces", value, "ms", 50.0,
                       "trimesh_ray_triangle_pick", base, base / value)

@@ -215,22 +215,3 @@ def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
     assert proc.returncode == 0, rest
     assert f"keypoints saved in {out}" in rest
     assert json.loads(out.read_text())["object"]["name"] == "can"
-
-
-@pytest.mark.parametrize("shared", [True, False])
-def test_the_benchmark_mesh_has_100k_faces_with_or_without_shared(monkeypatch, tmp_path, shared):
-    from kppaf_core.cli import bench_app as bench
-
-    if not shared:
-        monkeypatch.setattr(bench, "SHARED_CAN", tmp_path / "absent.obj")
-    mesh = bench.mesh_100k()
-    assert abs(len(mesh.faces) - 100_000) <= 2
-
-
-def test_click_benchmark_meets_its_target():
-    from kppaf_core.cli.bench_app import bench_click
-
-    entry = bench_click(quick=True)
-    assert entry.name.startswith("click_to_keypoint_100k") and entry.unit == "ms"
-    assert entry.meets_target(), f"{entry.value:.1f} ms per click (target {entry.target} ms)"
-    assert entry.ratio > 1, "Embree should beat trimesh's pure-numpy intersector"

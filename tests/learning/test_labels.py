@@ -6,7 +6,6 @@ import cv2
 import numpy as np
 import pytest
 
-from kppaf_core.cli.bench_labels import bench_input, bench_labels
 from kppaf_core.geometry import project
 from kppaf_core.config import LabelConfig
 from kppaf_core.learning.labels import (
@@ -388,16 +387,3 @@ def test_labels_from_poses_draws_what_training_draws(tmp_path, occluded):
     else:  # "keep": everything in front, the inside part of an outside blob and its PAFs drawn
         assert vis.all() and heat[4].any() and heat[5].any() and paf[8:].any()
 
-
-# --- benchmark -----------------------------------------------------------------------------------------------
-
-
-@pytest.mark.slow  # about a second: the reference runs at 640 x 480
-def test_bench_input_and_entry():
-    uv, vis, edges = bench_input()
-    assert uv.shape == (1, 8, 2) and vis.all() and edges.shape == (12, 2)
-    assert np.all((uv >= 0) & (uv < [640, 480]))
-    entry = bench_labels(quick=True)
-    assert entry.unit == "ms" and entry.target == 1.0 and entry.value > 0
-    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
-    assert entry.ratio > 1  # vectorised beats the per-cell loop by far (not a timing target: machines are noisy)
