@@ -89,8 +89,6 @@ def _check_inputs(
                          f"{peaks.uv_px.shape}, {peaks.score.shape}")
     if m and (peaks.kp.min() < 0 or peaks.kp.max() >= num_keypoints):
         raise ValueError(f"peaks.kp should be in 0..{num_keypoints - 1}, got {peaks.kp.min()}..{peaks.kp.max()}")
-    if cfg.num_samples < 2:
-        raise ValueError(f"cfg.num_samples should be at least 2, got {cfg.num_samples}")
     if image_hw is None:
         image_hw = (pafs.shape[1] * cfg.stride, pafs.shape[2] * cfg.stride)
     if len(image_hw) != 2:
