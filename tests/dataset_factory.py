@@ -487,3 +487,14 @@ def cube_corners_set() -> dict:
         "edges": edges,
         "provenance": {"method": "manual", "created": "2026-01-01T00:00:00Z", "modified": "2026-01-01T00:00:00Z"},
     }
+
+
+def write_ycbv_drill_obj(tiny: TinyYcbv) -> Path:
+    """models/035_power_drill/textured_simple.obj of a tiny YCB-Video root: class 15's box (BOX_EXTENTS_MM, as
+    its points.xyz) in METRES, naming an .mtl that is not there, as the release's untextured meshes do."""
+    import trimesh
+
+    path = tiny.root / "models" / "035_power_drill" / "textured_simple.obj"
+    box = trimesh.creation.box(extents=np.asarray(BOX_EXTENTS_MM) / 1000.0)
+    path.write_text("mtllib ./textured_simple.obj.mtl\n" + box.export(file_type="obj"))
+    return path

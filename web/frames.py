@@ -45,10 +45,10 @@ class Frames:
     """
 
     def __init__(self, dataset_root: Path | str, *, splits: Sequence[str] | None = None,
-                 max_frames: int | None = None) -> None:
-        from kppaf_core.data.bop import BopDataset
+                 max_frames: int | None = None, layout: str = "auto") -> None:
+        from kppaf_core.data.layout import open_dataset
 
-        self.dataset = BopDataset(dataset_root)
+        self.dataset = open_dataset(dataset_root, layout=layout)
         self.root = self.dataset.root.resolve()
         self.splits = self._choose_splits(splits)
         self.refs: list[FrameRef] = self._list_frames(max_frames)
@@ -65,6 +65,8 @@ class Frames:
         if not available:
             raise ValueError(f"{self.dataset.root}: no split folder with scene folders (not a BOP dataset?)")
         if not splits:
+            if self.dataset.layout == "ycbv":  # its image sets overlap: every frame under data/ once
+                return [self.dataset.default_split]
             return ["test"] if "test" in available else available
         for s in splits:
             if s not in available:

@@ -57,13 +57,14 @@ class Inspector:
                  results: Path | str | None = None, splits: Sequence[str] | None = None,
                  max_frames: int | None = None, device: str = "cpu",
                  convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", min_visib: float = 0.0,
-                 cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect") -> None:
+                 cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect",
+                 layout: str = "auto") -> None:
         from kppaf_core.evaluation.evaluate import object_models
 
         if checkpoints and results is not None:
             raise ValueError("give checkpoints or a results CSV, not both")
         self.title = title
-        self.frames = Frames(dataset_root, splits=splits, max_frames=max_frames)
+        self.frames = Frames(dataset_root, splits=splits, max_frames=max_frames, layout=layout)
         self.dataset = self.frames.dataset
         self.splits = self.frames.splits
         self.networks = Networks(checkpoints, device=device, cache=cache, cache_bytes=cache_bytes)

@@ -100,17 +100,16 @@ def load_geometry(dataset, obj_ids: Sequence[int], required: Sequence[int] = ())
     """The drawing geometry of each object with a model file. A missing model file raises for the
     ``required`` objects (those scored) and is only logged for the others (drawn without a pose)."""
     from kppaf_core.data.bop import DatasetError
-    from kppaf_core.objects.mesh import load_mesh
 
     out = {}
     for oid in obj_ids:
         try:
-            path = dataset.model_path(oid)
+            dataset.model_path(oid)
         except DatasetError:
             if oid in required:
                 raise
             _LOG.warning("obj %d has no model file: its ground truth is drawn without a pose", oid)
             continue
-        mesh = load_mesh(path, "mm").mesh
+        mesh = dataset.load_model_mm(oid)  # in mm whatever the layout (YCB-Video's files are in metres)
         out[oid] = ObjectGeometry.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     return out

@@ -311,6 +311,15 @@ class Frame:
         depth = _imread(self.depth_path)
         if depth.ndim != 2:
             raise DatasetError(f"{self.depth_path}: expected a single-channel depth image, got {depth.shape}")
+        if self.rgb_path is not None:
+            from PIL import Image  # the header only: the colour image is not decoded
+
+            with Image.open(self.rgb_path) as im:
+                wh = (im.width, im.height)
+            if (depth.shape[1], depth.shape[0]) != wh:
+                raise DatasetError(
+                    f"{self.depth_path}: depth image of {depth.shape[1]}x{depth.shape[0]} px, but the colour image "
+                    f"{self.rgb_path} is {wh[0]}x{wh[1]} px ({self._where()})")
         return depth.astype(np.float32) * np.float32(self.depth_scale)
 
     def load_mask_visib(self, gt_id: int) -> np.ndarray:
@@ -496,6 +505,10 @@ class BopDataset:
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: not a folder (expected a BOP dataset root)")
 
+    layout = "bop"
+    default_split = "test"
+    """The split ``kppaf eval`` / ``inspect`` use when given none."""
+
     def __repr__(self) -> str:
         return f"BopDataset({str(self.root)!r})"
 
@@ -558,6 +571,12 @@ class BopDataset:
             hint = f"; found in: {others}" if others else ""
             raise DatasetError(f"{path}: file not found (no model for obj_id {obj_id}{hint})")
         return path
+
+    def load_model_mm(self, obj_id: int, *, folder: str = "models") -> Any:
+        """The model ``obj_{obj_id:06d}.ply`` as a ``trimesh.Trimesh`` in mm (BOP models are in mm)."""
+        from kppaf_core.objects.mesh import load_mesh  # imported where used: it pulls in trimesh
+
+        return load_mesh(self.model_path(obj_id, folder=folder), "mm").mesh
 
     # -- cameras and targets -------------------------------------------------------------------------------
 
@@ -917,9 +936,14 @@ def _csv_numbers(text: str, n: int, where: str) -> np.ndarray:
     return values
 
 
-def read_results_csv(path: str | os.PathLike[str]) -> list[PoseResult]:
-    """Read a BOP results CSV. Errors name the file, the line number (1 = header) and the column."""
+def read_results_csv(path: str | os.PathLike[str], *, obj_ids: Iterable[int] | None = None) -> list[PoseResult]:
+    """Read a BOP results CSV. Errors name the file, the line number (1 = header) and the column.
+
+    ``obj_ids``: when given, the objects the rows may name (e.g. those the dataset has models of); a row of
+    another object is an error at its line, as a results file of another dataset would be.
+    """
     path = Path(path)
+    known = None if obj_ids is None else frozenset(int(o) for o in obj_ids)
     text = _read_text(path, "utf-8-sig")
     lines = text.splitlines()
     if not lines or lines[0].strip().replace(" ", "") != RESULTS_CSV_HEADER:
@@ -940,6 +964,9 @@ def read_results_csv(path: str | os.PathLike[str]) -> list[PoseResult]:
             if not s.isdigit():
                 raise DatasetError(f"{where[i]}: expected a non-negative integer, got {cols[i]!r}")
             ids.append(int(s))
+        if known is not None and ids[2] not in known:
+            raise DatasetError(f"{where[2]}: the dataset has no model for obj_id {ids[2]} (its objects: "
+                               f"{sorted(known)})")
         score = _csv_numbers(cols[3], 1, where[3])[0]
         R = _csv_numbers(cols[4], 9, where[4]).reshape(3, 3)
         t = _csv_numbers(cols[5], 3, where[5])

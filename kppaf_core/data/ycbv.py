@@ -37,7 +37,7 @@ import numpy as np
 
 from kppaf_core.data.bop import DatasetError, DatasetSummary, Frame, Instance, SplitSummary
 
-__all__ = ["MODEL_FRAME_WARNING", "YCBV_CLASS_NAMES", "YcbVideoDataset"]
+__all__ = ["ALL_FRAMES", "MODEL_FRAME_WARNING", "YCBV_CLASS_NAMES", "YcbVideoDataset"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -75,6 +75,8 @@ YCBV_CLASS_NAMES: tuple[str, ...] = (
 _FRAME_RE = re.compile(r"^(\d+)/(\d+)$")
 _META_SUFFIX = "-meta.mat"
 _MODEL_FILES = ("textured.obj", "textured_simple.obj", "mesh.ply", "textured.ply")
+# The pseudo split of every frame under data/ (no image set): what Frame.split says of such frames.
+ALL_FRAMES = "data"
 
 
 def _array(meta: Mapping[str, Any], key: str, path: Path) -> np.ndarray:
@@ -101,8 +103,35 @@ class YcbVideoDataset:
         if not self.data_dir.is_dir():
             raise DatasetError(f"{self.data_dir}: not a folder (expected YCB-Video's data/<video>/ folders)")
 
+    layout = "ycbv"
+    default_split = ALL_FRAMES
+    """The split ``kppaf eval`` / ``inspect`` use when given none: every frame under ``data/``."""
+
     def __repr__(self) -> str:
         return f"YcbVideoDataset({str(self.root)!r})"
+
+    @property
+    def name(self) -> str:
+        """``ycbv``: the BOP name of this dataset (its object ids are the same class numbers)."""
+        return "ycbv"
+
+    # -- what BopDataset offers too (train, eval and inspect use either) -----------------------------------
+
+    def splits(self) -> list[str]:
+        """``data`` (every frame under ``data/``) and the names of ``image_sets/*.txt``."""
+        return [ALL_FRAMES] + [s for s in self.image_sets() if s != ALL_FRAMES]
+
+    def models_info(self, folder: str = "models") -> Mapping[int, Any]:
+        """Empty: this layout has no models_info.json (diameters come from the meshes, no symmetries)."""
+        return {}
+
+    def obj_ids(self) -> list[int]:
+        """Class ids (1-based) with a folder in ``models/``, ascending."""
+        return [oid for oid, name in self.class_names().items() if (self.root / "models" / name).is_dir()]
+
+    def camera(self) -> None:
+        """None: each frame's ``-meta.mat`` holds its intrinsics."""
+        return None
 
     # -- listing -------------------------------------------------------------------------------------------
 
@@ -175,6 +204,8 @@ class YcbVideoDataset:
         """
         if obj_id is not None and (isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer))):
             raise ValueError(f"obj_id: expected an integer or None, got {obj_id!r}")
+        if image_set == ALL_FRAMES:
+            image_set = None
         ids = self.frame_ids(image_set)
         if video_ids is not None:
             wanted = {int(v) for v in video_ids}
@@ -284,18 +315,52 @@ class YcbVideoDataset:
         return self.root / "models" / names[obj_id]
 
     def model_path(self, obj_id: int) -> Path:
-        """The mesh of class ``obj_id`` in ``models/<class>/`` (textured.obj, else mesh.ply, ...), in METRES.
+        """The model of class ``obj_id`` in ``models/<class>/``, in METRES: textured.obj, else
+        textured_simple.obj (else mesh.ply, textured.ply), else points.xyz (points only: enough for the
+        metrics, not for rendering or the keypoint surface check).
 
         WARNING: the mesh is in the original YCB-Video model frame, which the poses of this reader refer to;
         BOP's ``ycbv`` models use another origin per object.
         """
-        folder = self._model_dir(obj_id)
-        for name in _MODEL_FILES:
+        if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)) or obj_id < 1:
+            raise ValueError(f"obj_id: expected a 1-based class index, got {obj_id!r}")
+        folder = self._model_dir(int(obj_id))
+        for name in (*_MODEL_FILES, "points.xyz"):
             if (folder / name).is_file():
                 return folder / name
         raise DatasetError(
-            f"{folder}: no model file ({', '.join(_MODEL_FILES)}) for class {obj_id}; note: {MODEL_FRAME_WARNING}"
+            f"{folder}: no model file ({', '.join(_MODEL_FILES)}, points.xyz) for class {obj_id};"
+            f" note: {MODEL_FRAME_WARNING}"
         )
+
+    def load_model_mm(self, obj_id: int) -> Any:
+        """The model of class ``obj_id`` as a ``trimesh.Trimesh`` in mm (converted from the release's metres).
+
+        From ``points.xyz`` (no mesh file): a Trimesh of the points with no faces.
+        """
+        import trimesh
+
+        path = self.model_path(obj_id)
+        if path.name == "points.xyz":
+            return trimesh.Trimesh(vertices=self.model_points_mm(obj_id), faces=np.zeros((0, 3), int), process=False)
+        from kppaf_core.objects.mesh import MeshError, load_mesh
+
+        try:
+            return load_mesh(path, "m").mesh
+        except MeshError as e:
+            # The release's textured_simple.obj name an .mtl it does not ship: the geometry is all a dataset
+            # reader needs, so read it without the materials (kppaf fps / author still refuse such a file).
+            if "material library" not in str(e) and "texture" not in str(e):
+                raise DatasetError(f"{e} (class {obj_id}); note: {MODEL_FRAME_WARNING}") from None
+            _LOG.info("%s: read without its materials (%s)", path, e)
+            try:
+                mesh = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+            except Exception as err:  # trimesh raises many kinds of errors on bad files
+                raise DatasetError(f"{path}: cannot be read as a mesh ({type(err).__name__}: {err})") from None
+            if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+                raise DatasetError(f"{path}: no triangle mesh in the file (class {obj_id})")
+            mesh.apply_scale(1000.0)  # metres -> mm
+            return mesh
 
     def model_points_mm(self, obj_id: int) -> np.ndarray:
         """(N, 3) float64 model points of ``models/<class>/points.xyz``, converted from metres to mm.

@@ -130,23 +130,67 @@ def object_specs(sets: Sequence[kps.KeypointSet], obj_ids: Sequence[int]) -> lis
 def check_keypoints_on_models(dataset, sets: Sequence[kps.KeypointSet], obj_ids: Sequence[int],
                               tol_mm: float = 2.0) -> None:
     """Refuse keypoints that are not on the dataset's model surface: the usual cause is a keypoint set
-    made on a mesh in another frame (the original YCB-Video models vs BOP's ycbv) or in other units."""
-    from kppaf_core.objects.mesh import load_mesh, surface_distance
+    made on a mesh in another frame (the original YCB-Video models vs BOP's ycbv, which are centred on their
+    bounding box) or in other units. The error gives the translation that puts the set on the surface when
+    one does (see ``surface_offset``)."""
+    from kppaf_core.objects.mesh import surface_distance
 
     for ks, oid in zip(sets, obj_ids):
         try:
             path = dataset.model_path(oid)
+            if not Path(path).is_file():
+                continue
+            mesh = dataset.load_model_mm(oid)
         except Exception:  # a dataset without models: nothing to check against
             continue
-        if not Path(path).is_file():
+        if len(mesh.faces) == 0:  # points only (YCB-Video's points.xyz): no surface to measure against
+            log.info("%s: no mesh faces, keypoint set %r not checked against the surface", path, ks.object.name)
             continue
-        dist = surface_distance(load_mesh(path, "mm").mesh, ks.xyz())
-        if dist.max() > tol_mm:
-            worst = int(np.argmax(dist))
-            raise ValueError(
-                f"keypoint set {ks.object.name!r}: keypoints[{worst}] is {dist[worst]:.1f} mm from the surface of "
-                f"{path} (obj_id {oid}); the set was made on a mesh in another frame or unit. Make it on the "
-                f"dataset's model (kppaf fps {path} --out ...)")
+        xyz = ks.xyz()
+        dist = surface_distance(mesh, xyz)
+        if dist.max() <= tol_mm:
+            continue
+        worst = int(np.argmax(dist))
+        msg = (f"keypoint set {ks.object.name!r}: keypoints[{worst}] is {dist[worst]:.1f} mm from the surface of "
+               f"{path} (obj_id {oid}, in mm)")
+        t, residual = surface_offset(mesh, xyz)
+        if residual <= tol_mm:
+            tx, ty, tz = (f"{v:.1f}" for v in t)
+            msg += (f"; moved by [{tx}, {ty}, {tz}] mm (a translation, {np.linalg.norm(t):.1f} mm) every keypoint "
+                    f"lies within {residual:.1f} mm of it: the set was made on a mesh in another model frame (e.g. "
+                    f"BOP's ycbv models, centred on their bounding box, vs the original YCB-Video models of a "
+                    f"YCB-Video root). Make the set on a mesh in the frame of the dataset's poses: the dataset's own "
+                    f"model ({path}) or one in its frame")
+        else:
+            msg += (f"; no translation puts it on that surface (best: {residual:.1f} mm off): the set was made on "
+                    f"another object, or in other units or another frame. Make it on the dataset's model "
+                    f"(kppaf fps {path} --out ...)")
+        raise ValueError(msg)
+
+
+def surface_offset(mesh, pts_mm: np.ndarray, *, iterations: int = 30) -> tuple[np.ndarray, float]:
+    """The translation ``t`` (3,) mm that best puts ``pts_mm`` (N, 3) on the surface of ``mesh`` (mm), and the
+    largest distance (mm) of ``pts_mm + t`` from it after: translation-only ICP from the offset between the
+    centres of their bounding boxes (keypoints spread over a surface span about its box)."""
+    from kppaf_core.objects.mesh import surface_distance
+
+    import trimesh
+
+    pts = np.asarray(pts_mm, dtype=np.float64).reshape(-1, 3)
+    lo, hi = np.asarray(mesh.bounds, dtype=np.float64)
+    candidates = [np.zeros(3), (lo + hi) / 2 - (pts.min(0) + pts.max(0)) / 2]
+    best_t, best_r = np.zeros(3), np.inf
+    for t in candidates:
+        for _ in range(iterations):
+            closest, _, _ = trimesh.proximity.closest_point(mesh, pts + t)
+            step = np.mean(closest - (pts + t), axis=0)
+            t = t + step
+            if np.linalg.norm(step) < 1e-3:
+                break
+        r = float(surface_distance(mesh, pts + t).max())
+        if r < best_r:
+            best_t, best_r = t, r
+    return best_t, best_r
 
 
 def training_frames(dataset, cfg: RunConfig) -> list:
@@ -176,7 +220,7 @@ def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | No
     """
     import torch
 
-    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.data.layout import open_dataset
     from kppaf_core.learning.model import OpenPoseNet
 
     if len(paths) < 2:
@@ -204,7 +248,7 @@ def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | No
         raise ValueError(f"{root}: the training set of {paths[-1]} is not there (paths are relative to the current "
                          "folder); give --dataset")
     cfg = base.config
-    frames = training_frames(BopDataset(root), cfg)
+    frames = training_frames(open_dataset(root, layout=cfg.layout), cfg)
     if not frames:
         raise ValueError(f"{root} split {cfg.train_split!r}: no frame shows obj_ids {list(cfg.obj_ids)}")
     data = PoseDataset(frames, object_specs(base.keypoint_sets, cfg.obj_ids), data=cfg.data, labels=cfg.labels,
@@ -224,7 +268,7 @@ def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Pat
     import torch.distributed as tdist
     from torch.utils.data import DataLoader
 
-    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.data.layout import open_dataset
     from kppaf_core.learning.model import OpenPoseNet
 
     di = dist_info()
@@ -241,14 +285,14 @@ def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Pat
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
-        return _train(cfg, list(keypoint_sets), out_dir, device, resume, progress, di, BopDataset, OpenPoseNet,
+        return _train(cfg, list(keypoint_sets), out_dir, device, resume, progress, di, open_dataset, OpenPoseNet,
                       DataLoader)
     finally:
         if di.world_size > 1 and tdist.is_initialized():
             tdist.destroy_process_group()
 
 
-def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPoseNet, DataLoader):
+def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenPoseNet, DataLoader):
     import torch
     import torch.distributed as tdist
     from torch.nn.parallel import DistributedDataParallel
@@ -262,7 +306,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
                 f"edges but the model is configured for {cfg.model.num_keypoints} and {cfg.model.num_edges}")
     if cfg.model.num_classes != len(objects):
         raise ValueError(f"model.num_classes {cfg.model.num_classes} != {len(objects)} objects")
-    ds = BopDataset(cfg.dataset)
+    ds = open_dataset(cfg.dataset, layout=cfg.layout)
     check_keypoints_on_models(ds, sets, cfg.obj_ids)
     frames = training_frames(ds, cfg)
     if tc.max_train_frames is not None:
@@ -273,7 +317,12 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, BopDataset, OpenPos
     train_set = PoseDataset(frames, objects, data=cfg.data, labels=cfg.labels, train=True, seed=tc.seed)
 
     torch.manual_seed(tc.seed)
-    model = OpenPoseNet(cfg.model).to(device)
+    model = OpenPoseNet(cfg.model)
+    if not resume:  # a resumed run loads all its weights below; a new one may start from ImageNet's
+        from kppaf_core.learning.model import initialise_backbone
+
+        initialise_backbone(model)
+    model = model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     steps_per_epoch = len(frames) // tc.batch_size
     total_steps = tc.max_steps if tc.max_steps is not None else tc.epochs * steps_per_epoch

@@ -122,8 +122,13 @@ def test_models_are_in_the_original_frame(tiny: TinyYcbv) -> None:
     np.testing.assert_allclose(np.ptp(pts, axis=0), [30.0, 30.0, 80.0], atol=0.01)
     with pytest.raises(DatasetError, match=re.escape(MODEL_FRAME_WARNING)):
         ds.model_points_mm(3)  # no models/004_sugar_box/points.xyz
-    with pytest.raises(DatasetError, match=r"no model file .*" + re.escape(MODEL_FRAME_WARNING)):
-        ds.model_path(1)
+    # no mesh file: points.xyz, enough for the metrics
+    assert ds.model_path(1).name == "points.xyz"
+    cloud = ds.load_model_mm(1)
+    assert len(cloud.faces) == 0
+    np.testing.assert_allclose(cloud.vertices, pts)
+    with pytest.raises(DatasetError, match=r"004_sugar_box: no model file .*class 3.*" + re.escape(MODEL_FRAME_WARNING)):
+        ds.model_path(3)
     with pytest.raises(DatasetError, match="no class 22"):
         ds.model_path(22)
     # the module says so up front

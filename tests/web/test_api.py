@@ -638,3 +638,42 @@ def test_inspect_command_errors_are_one_line_naming_the_input(tmp_path, box_root
     assert r.returncode == 2, r.stdout + r.stderr
     err = r.stderr.strip()
     assert len(err.splitlines()) == 1 and err.startswith("error: ") and needle.format(**subs) in err, err
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The original YCB-Video layout
+
+
+def test_inspect_serves_a_ycbv_root(tmp_path):
+    """kppaf inspect on an original-layout YCB-Video root: every frame under data/ once, its images, and the
+    ground truth drawn with each frame's K from the poses in metres (converted to mm)."""
+    from dataset_factory import write_tiny_ycbv, write_ycbv_drill_obj
+
+    from kppaf_core.data.ycbv import YcbVideoDataset
+    from kppaf_core.geometry import box_corners
+
+    tiny = write_tiny_ycbv(tmp_path / "YCB_Video_Dataset")
+    write_ycbv_drill_obj(tiny)
+    app = create_app(tiny.root)
+    with ServerThread(app) as srv, httpx.Client(base_url=srv.url, timeout=60) as client:
+        info = client.get("/api/info").json()
+        assert info["dataset"] == "ycbv" and info["splits"] == ["data"]
+        ids = frame_ids(client)
+        assert ids == ["data-000000-000001", "data-000000-000002", "data-000001-000001"]
+        ds = YcbVideoDataset(tiny.root)
+        verts = ds.load_model_mm(15).vertices
+        corners = box_corners(verts.min(axis=0), verts.max(axis=0))
+        for fid, frame in zip(ids, ds.frames()):
+            image = png_array(client.get(f"/api/frames/{fid}/image").content)
+            np.testing.assert_array_equal(image[..., :3], tiny.frame(frame.scene_id, frame.im_id).rgb)
+            ov = client.get(f"/api/frames/{fid}/overlay").json()
+            np.testing.assert_array_equal(np.array(ov["K"]), frame.K)
+            gts = ov["prediction"]["ground_truth"]
+            assert [g["obj_id"] for g in gts] == [i.obj_id for i in frame.instances]
+            (gt,) = [g for g in gts if g["obj_id"] == 15]
+            inst = next(i for i in frame.instances if i.obj_id == 15)
+            p = corners @ inst.R_cam_obj.T + inst.t_cam_obj_mm
+            np.testing.assert_allclose(np.array(gt["pose"]["box"]), (p @ frame.K.T)[:, :2] / p[:, 2:], atol=1e-9)
+    # --layout bop on it: an error naming the root
+    with pytest.raises(ValueError, match="YCB_Video_Dataset"):
+        create_app(tiny.root, layout="bop")
