@@ -4,11 +4,15 @@ object in the paper's format, MSSD / MSPD recalls, the BOP results CSV and accur
 Each estimate is matched to the closest ground truth of its class (by translation), one to one; a ground
 truth left without an estimate counts as a failure at every threshold. The ADD column uses ADD-S for the
 objects the chosen convention calls symmetric (PoseCNN's "ADD(-S)"); the ADD-S column uses ADD-S for all.
+
+The estimates come from a predictor run on the frames (``evaluate_frames``) or from any method's BOP results
+CSV (``evaluate_results``); both go through ``score_frame``, so the two are scored by the same rules.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 from dataclasses import asdict, dataclass, field
@@ -22,9 +26,11 @@ from kppaf_core.evaluation.registry import AR_COLUMN, METRICS, average_recall, t
 from kppaf_core.evaluation.scores import InstanceScore, ObjectModel
 
 __all__ = ["ObjectModel", "InstanceScore", "EvalResult", "object_models", "score_frame", "target_instances",
-           "evaluate_frames", "format_table", "curves_png", "write_report"]
+           "evaluate_frames", "evaluate_results", "format_table", "curves_png", "write_report"]
 
 Convention = Literal["bop", "posecnn", "keypoints"]
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -68,14 +74,13 @@ def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "
     ``convention`` decides which objects the ADD column scores with ADD-S: ``bop`` and ``posecnn`` are
     YCB-V's two lists, ``keypoints`` uses the symmetries of the keypoint sets (and models_info).
     """
-    from kppaf_core.objects.mesh import load_mesh
     from kppaf_core.objects.symmetry import symmetry_transforms
 
     infos = dataset.models_info()
     models = {}
     for oid in obj_ids:
         info = infos.get(oid)
-        mesh = load_mesh(dataset.model_path(oid), "mm").mesh
+        mesh = dataset.load_model_mm(oid)  # either layout's model, in mm (YCB-Video's are in metres)
         pts = np.asarray(mesh.vertices, dtype=np.float64)
         syms = symmetry_transforms(info.symmetries_discrete, info.symmetries_continuous) if info else np.eye(4)[None]
         if convention == "keypoints":
@@ -225,6 +230,78 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
         result.image_widths.append(rgb.shape[1])
         result.timings_ms.append(pred.timings_ms)
     return result
+
+
+@dataclass(frozen=True, eq=False)
+class _ListedPose:
+    """A results file's pose as the estimate ``score_frame`` matches (a predicted instance's pose fields)."""
+
+    obj_id: int
+    score: float
+    R_cam_obj: np.ndarray  # (3, 3)
+    t_cam_obj_mm: np.ndarray  # (3,)
+    has_pose: bool = True
+
+
+def evaluate_results(results: Sequence, frames: Sequence, dataset, *, obj_ids: Iterable[int] | None = None,
+                     convention: Convention = "keypoints", progress: bool = False, vsd: bool = False,
+                     min_visib: float = 0.0, where: str = "results") -> EvalResult:
+    """Score another method's poses (``bop.PoseResult`` rows, e.g. ``read_results_csv``) on frames, exactly as
+    ``evaluate_frames`` scores a predictor's: the same matching (of a class with n instances in a frame, the
+    n highest-scored rows), ``min_visib`` targets, VSD when ``vsd`` and the frames have depth, and table.
+
+    ``obj_ids``: the objects scored (default: those the rows name). A frame without rows of an object counts
+    its instances as failures, as BOP does. ``convention="keypoints"`` has no keypoint sets here: the ADD
+    column uses ADD-S for the objects with symmetries in the dataset's models_info. A frame's time is the
+    rows' ``time_s`` (the largest, should they disagree, as BOP wants one per image), kept in ``timings_ms``
+    when known. ``where``: the results' source (e.g. the CSV's path) for the messages.
+
+    Raises:
+        ValueError: there are rows, and none is of an image of ``frames``.
+    """
+    results = list(results)
+    obj_ids = sorted({r.obj_id for r in results} if obj_ids is None else {int(o) for o in obj_ids})
+    by_image: dict[tuple[int, int], list] = {}
+    for r in results:
+        by_image.setdefault((r.scene_id, r.im_id), []).append(r)
+    images = {(f.scene_id, f.im_id) for f in frames}
+    unused = sum(len(rows) for key, rows in by_image.items() if key not in images)
+    if results and unused == len(results):
+        raise ValueError(f"{where}: none of its {len(results)} rows is of one of the {len(frames)} frames scored "
+                         f"(scene_id, im_id of another split or dataset?)")
+    if unused:
+        _LOG.warning("%s: %d of %d rows are not of a frame scored: left out", where, unused, len(results))
+    models = object_models(dataset, obj_ids, convention=convention, renderable=vsd)
+    result = EvalResult(models=models)
+    iterator = frames
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
+    for frame in iterator:
+        rows = by_image.get((frame.scene_id, frame.im_id), [])
+        ests = [_ListedPose(r.obj_id, r.score, r.R, r.t_mm) for r in rows]
+        time_s = max((r.time_s for r in rows), default=-1.0)
+        depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
+        scores, out_rows = score_frame(frame, ests, models, time_s=time_s, depth_test_mm=depth, min_visib=min_visib)
+        result.scores.extend(scores)
+        result.estimates.extend(out_rows)
+        width = _image_width(frame)
+        if width is not None:
+            result.image_widths.append(width)
+        if time_s >= 0:
+            result.timings_ms.append({"total": time_s * 1e3})
+    return result
+
+
+def _image_width(frame) -> int | None:
+    """The frame's width from its image's header (the pixels are not decoded), None without an image."""
+    if frame.rgb_path is None:
+        return None
+    from PIL import Image
+
+    with Image.open(frame.rgb_path) as im:
+        return int(im.width)
 
 
 def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int, str] | None = None) -> str:

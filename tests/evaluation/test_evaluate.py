@@ -190,3 +190,129 @@ def test_vsd_compares_distances_from_the_optical_centre_as_bop(tiny):
 
     (s,), _ = score_frame(corner, [est], models, depth_test_mm=d_gt)
     np.testing.assert_allclose(s.vsd, along_rays)
+
+
+# -- another method's results file (kppaf eval --results) ----------------------------------------------------
+
+
+def gt_rows(frames, time_s=0.25):
+    from kppaf_core.data.bop import PoseResult
+
+    return [PoseResult(f.scene_id, f.im_id, g.obj_id, 1.0, g.R_cam_obj, g.t_cam_obj_mm, time_s)
+            for f in frames for g in f.instances]
+
+
+def test_ground_truth_poses_as_a_results_csv_score_100_and_ar_1(tiny, tmp_path):
+    from kppaf_core.data.bop import write_results_csv
+    from kppaf_core.evaluation.evaluate import evaluate_results
+
+    ds, frames = tiny
+    path = write_results_csv(tmp_path / "gt.csv", gt_rows(frames))
+    result = evaluate_results(read_results_csv(path), frames, ds, vsd=True)
+    table = result.table()
+    assert set(table) == {"1", "2", "mean"}
+    assert table["mean"]["n"] == sum(len(f.instances) for f in frames)
+    for key in table:
+        for col in ("ADD", "ADD-S", "2D"):
+            assert table[key][col] == pytest.approx(100.0)
+        for col in ("MSSD", "MSPD", "VSD", "AR"):
+            assert table[key][col] == pytest.approx(1.0)
+    assert [t["total"] for t in result.timings_ms] == [250.0] * len(frames)
+
+
+def test_a_perturbed_results_csv_scores_what_the_metrics_give(tiny, tmp_path):
+    """Each ground truth moved by its own rotation and shift, one image left without rows and one extra,
+    lower-scored exact guess: every instance's errors are the metrics' on the same poses, the table the
+    metrics' AuCs and recalls of them, and the same as the checkpoint path (score_frame) gives."""
+    from scipy.spatial.transform import Rotation
+
+    from kppaf_core.data.bop import PoseResult, write_results_csv
+    from kppaf_core.evaluation import metrics as M
+    from kppaf_core.evaluation.evaluate import evaluate_results
+    from dataset_factory import WIDTH
+
+    ds, frames = tiny
+    rng = np.random.default_rng(7)
+    skipped = (frames[1].scene_id, frames[1].im_id)
+    rows, moved = [], {}
+    for f in frames:
+        if (f.scene_id, f.im_id) == skipped:
+            continue
+        for g in f.instances:
+            dR = Rotation.from_rotvec(rng.normal(size=3) * rng.uniform(0.02, 0.4)).as_matrix()
+            R, t = dR @ g.R_cam_obj, g.t_cam_obj_mm + rng.normal(size=3) * rng.uniform(1.0, 40.0)
+            moved[(f.scene_id, f.im_id, g.gt_id)] = (R, t)
+            rows.append(PoseResult(f.scene_id, f.im_id, g.obj_id, 2.0, R, t, 0.1))
+        g = f.instances[0]  # an exact guess, scored lower: the n highest-scored rows of a class count
+        rows.append(PoseResult(f.scene_id, f.im_id, g.obj_id, 1.0, g.R_cam_obj, g.t_cam_obj_mm, 0.1))
+    path = write_results_csv(tmp_path / "moved.csv", rows)
+    result = evaluate_results(read_results_csv(path), frames, ds)
+
+    models = object_models(ds, [1, 2])
+    errors = {oid: {k: [] for k in ("ADD", "ADD-S", "2D", "MSSD", "MSPD")} for oid in models}
+    for f in frames:
+        for g in f.instances:
+            m, e = models[g.obj_id], errors[g.obj_id]
+            if (f.scene_id, f.im_id) == skipped:
+                for k in e:
+                    e[k].append(np.inf)
+                continue
+            R, t = moved[(f.scene_id, f.im_id, g.gt_id)]
+            args = (R, t, g.R_cam_obj, g.t_cam_obj_mm)
+            e["ADD-S"].append(M.adds(*args, m.pts_mm))
+            e["ADD"].append(e["ADD-S"][-1] if m.symmetric else M.add(*args, m.pts_mm))
+            e["2D"].append(M.proj2d(*args, f.K, m.pts_mm))
+            e["MSSD"].append(M.mssd(*args, m.pts_mm, m.symmetries))
+            e["MSPD"].append(M.mspd(*args, f.K, m.pts_mm, m.symmetries))
+    assert models[2].symmetric and not models[1].symmetric  # models_info's symmetries (no keypoint sets)
+    table = result.table()
+    for oid, e in errors.items():
+        row = table[str(oid)]
+        assert row["n"] == len(e["ADD"])
+        assert row["ADD"] == pytest.approx(M.auc_posecnn(e["ADD"], M.ADD_AUC_MAX_MM))
+        assert row["ADD-S"] == pytest.approx(M.auc_posecnn(e["ADD-S"], M.ADD_AUC_MAX_MM))
+        assert row["2D"] == pytest.approx(M.auc_posecnn(e["2D"], M.PROJ_AUC_MAX_PX))
+        assert row["MSSD"] == pytest.approx(M.bop_recall_mssd(e["MSSD"], models[oid].diameter_mm))
+        assert row["MSPD"] == pytest.approx(M.bop_recall_mspd(e["MSPD"], WIDTH))
+        assert 0.0 < row["ADD"] < 100.0
+    # The checkpoint path on the same poses gives the same table.
+    by_image = {}
+    for r in rows:
+        by_image.setdefault((r.scene_id, r.im_id), []).append(
+            PredictedInstance(r.obj_id, np.zeros((8, 2)), np.ones(8), r.score, r.R, r.t_mm, np.ones(8, bool), 0.5))
+    same = EvalResult(models=models)
+    for f in frames:
+        same.scores.extend(score_frame(f, by_image.get((f.scene_id, f.im_id), []), models)[0])
+        same.image_widths.append(WIDTH)
+    expected = same.table()
+    assert expected.keys() == table.keys()
+    for key, row in expected.items():
+        assert row == pytest.approx(table[key], nan_ok=True)
+    # Every row of the frames scored goes to the report's CSV, as for a checkpoint.
+    assert len(result.estimates) == len(rows)
+
+
+def test_results_of_no_frame_scored_are_refused(tiny):
+    from kppaf_core.data.bop import PoseResult
+    from kppaf_core.evaluation.evaluate import evaluate_results
+
+    ds, frames = tiny
+    elsewhere = [PoseResult(99, 0, 1, 1.0, np.eye(3), np.zeros(3))]
+    with pytest.raises(ValueError, match=r"other.csv: none of its 1 rows is of one of the 5 frames"):
+        evaluate_results(elsewhere, frames, ds, where="other.csv")
+    # No rows at all: a method that found nothing scores 0, it is not an error.
+    assert evaluate_results([], frames, ds, obj_ids=[1]).table()["1"]["ADD"] == 0.0
+
+
+def test_the_results_reader_refuses_an_object_the_dataset_has_no_model_for(tiny, tmp_path):
+    from kppaf_core.data.bop import DatasetError
+
+    ds, frames = tiny
+    path = tmp_path / "r.csv"
+    path.write_text("scene_id,im_id,obj_id,score,R,t,time\n"
+                    "1,1,1,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1\n\n"
+                    "1,1,7,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1\n")
+    with pytest.raises(DatasetError, match=r"r.csv: line 4, column 3 \(obj_id\): the dataset has no model for "
+                                           r"obj_id 7 \(its objects: \[1, 2\]\)"):
+        read_results_csv(path, obj_ids=ds.obj_ids())
+    assert len(read_results_csv(path)) == 2
