@@ -239,3 +239,103 @@ def test_bad_config_values_exit_2_naming_the_option(tmp_path):
                    "--frames", "2", "--render.test-fraction", "1")
     assert result.returncode == 2 and "render.test_fraction 1.0: should be in [0, 1)" in flat(result.stderr)
     assert "Traceback" not in result.stderr and not (tmp_path / "ds").exists()
+
+
+REAL_YCBV = REPO.parent / "shared" / "ycbv_real_dev"
+
+
+def _write_gt_csv(root: Path, path: Path) -> Path:
+    """The frames' own ground-truth poses (of the default split, either layout) as a BOP results CSV: what a
+    perfect method would write."""
+    from kppaf_core.data.bop import PoseResult, write_results_csv
+    from kppaf_core.data.layout import open_dataset
+
+    ds = open_dataset(root)
+    rows = [PoseResult(f.scene_id, f.im_id, g.obj_id, 1.0, g.R_cam_obj, g.t_cam_obj_mm, 0.05)
+            for f in ds.frames(ds.default_split) for g in f.instances]
+    return write_results_csv(path, rows)
+
+
+def test_eval_scores_a_results_csv_of_any_method(tmp_path):
+    from dataset_factory import write_tiny_bop
+
+    write_tiny_bop(tmp_path / "bop")
+    gt = _write_gt_csv(tmp_path / "bop", tmp_path / "gt.csv")
+    result = kppaf("eval", "--dataset", tmp_path / "bop", "--results", gt, "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stderr
+    assert "| **mean** | 100.0 | 100.0 | 100.0 |" in result.stdout
+    assert "median 50.0 ms per image (the CSV's time)" in result.stdout
+    assert "ADD(-S) used ADD-S for [2] (--convention keypoints)" in result.stdout  # models_info's symmetries
+    doc = json.loads((tmp_path / "out" / "results.json").read_text())
+    for row in doc["tables"]["results"].values():
+        assert [row[c] for c in ("ADD", "ADD-S", "2D", "AR")] == pytest.approx([100.0, 100.0, 100.0, 1.0])
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"results.md", "results.json", "curves.png",
+                                                               "kppaf_bop-test.csv"}
+    # Without --out, the report goes next to the CSV.
+    result = kppaf("eval", "--dataset", tmp_path / "bop", "--results", gt, "--no-vsd")
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "eval-gt-test" / "results.md").is_file()
+
+
+def test_eval_errors_name_the_file_and_the_line(tmp_path, capsys):
+    from dataset_factory import write_tiny_bop
+
+    from kppaf_core.cli.main import main
+
+    write_tiny_bop(tmp_path / "bop")
+    gt = _write_gt_csv(tmp_path / "bop", tmp_path / "gt.csv")
+    lines = gt.read_text().splitlines()
+
+    def err(*args) -> str:
+        assert main(["eval", "--dataset", str(tmp_path / "bop"), *map(str, args)]) == 2
+        return capsys.readouterr().err
+
+    bad_header = tmp_path / "header.csv"
+    bad_header.write_text("scene,im,obj,score,R,t,time\n" + "\n".join(lines[1:]) + "\n")
+    assert f"{bad_header}: line 1: expected the header" in err("--results", bad_header)
+    bad_row = tmp_path / "row.csv"
+    bad_row.write_text("\n".join(lines[:3] + [lines[3].replace(",", ",x", 1)] + lines[4:]) + "\n")
+    assert f"{bad_row}: line 4, column 2 (im_id): expected a non-negative integer" in err("--results", bad_row)
+    other = tmp_path / "other.csv"
+    other.write_text("\n".join(lines[:2] + ["1,1,9," + lines[2].split(",", 3)[3]]) + "\n")
+    assert (f"{other}: line 3, column 3 (obj_id): the dataset has no model for obj_id 9"
+            in err("--results", other))
+    assert "--checkpoint and --results: give one" in err("--results", gt, "--checkpoint", tmp_path / "run")
+    assert "give --checkpoint RUN" in err()
+    assert "--heatmaps-only and the decoder options need --checkpoint" in err("--results", gt, "--heatmaps-only")
+    assert "need --checkpoint" in err("--results", gt, "--peak-threshold", "0.2")
+    elsewhere = tmp_path / "elsewhere.csv"
+    elsewhere.write_text(lines[0] + "\n" + "99," + lines[1].split(",", 1)[1] + "\n")
+    assert f"{elsewhere}: none of its 1 rows is of one of the" in err("--results", elsewhere)
+
+
+def test_eval_scores_a_results_csv_on_the_ycb_video_layout(tmp_path):
+    from dataset_factory import write_tiny_ycbv
+
+    write_tiny_ycbv(tmp_path / "ycbv")
+    gt = _write_gt_csv(tmp_path / "ycbv", tmp_path / "gt.csv")
+    result = kppaf("eval", "--dataset", tmp_path / "ycbv", "--results", gt, "--out", tmp_path / "out", "--no-vsd")
+    assert result.returncode == 0, result.stderr
+    table = json.loads((tmp_path / "out" / "results.json").read_text())["tables"]["results"]
+    assert len(table) > 1
+    for row in table.values():
+        assert [row[c] for c in ("ADD", "ADD-S", "2D")] == pytest.approx([100.0] * 3)
+    assert "(--convention posecnn)" in result.stdout  # no models_info in this layout: PoseCNN's list
+
+
+@pytest.mark.skipif(not REAL_YCBV.is_dir(), reason=f"{REAL_YCBV} is absent")
+def test_eval_of_the_real_frames_own_poses_is_100_for_every_object(tmp_path):
+    """The issue's check: kppaf eval --dataset ../shared/ycbv_real_dev --results gt.csv, gt.csv made from the
+    frames' own poses (VSD left out: rendering 260 instances twice is minutes of CPU)."""
+    gt = _write_gt_csv(REAL_YCBV, tmp_path / "gt.csv")
+    result = kppaf("eval", "--dataset", REAL_YCBV, "--results", gt, "--no-vsd")
+    assert result.returncode == 0, result.stderr
+    table = json.loads((tmp_path / "eval-gt-data" / "results.json").read_text())["tables"]["results"]
+    from kppaf_core.data.layout import open_dataset
+
+    shown = {g.obj_id for f in open_dataset(REAL_YCBV).frames("data") for g in f.instances}
+    assert {int(k) for k in table if k != "mean"} == shown
+    for key, row in table.items():
+        assert [row[c] for c in ("ADD", "ADD-S", "2D")] == pytest.approx([100.0] * 3), key
+        assert [row[c] for c in ("MSSD", "MSPD")] == pytest.approx([1.0] * 2), key
+    assert "| 004_sugar_box | 100.0 | 100.0 | 100.0 |" in result.stdout

@@ -116,7 +116,7 @@ def test_config_rejects_bad_values(field, value, match):
 def test_config_dict_round_trip():
     cfg = ModelConfig.small(num_classes=2)
     d = cfg.to_dict()
-    assert all(isinstance(v, (int, float, str, bool)) for v in d.values())
+    assert all(isinstance(v, (int, float, str, bool, type(None))) for v in d.values())
     assert ModelConfig.from_dict(d) == cfg
     with pytest.raises(ValueError, match="unknown ModelConfig fields"):
         ModelConfig.from_dict({**d, "depth": 3})
@@ -367,3 +367,265 @@ def test_strict_reports_missing_own_keys(tmp_path):
     with pytest.raises(ValueError, match=r"missing.*backbone\.conv1_1\.conv\.bias"):
         load_backbone_weights(net, path, strict=True)
     assert "backbone.conv1_1.conv.bias" not in load_backbone_weights(net, path)
+
+
+# ---- EfficientNet-Lite0: ImageNet weights shipped in a package, loaded offline ---------------------
+
+
+@pytest.fixture
+def no_network(monkeypatch):
+    """Any attempt to open a connection fails the test: the weights must come from the installed package."""
+    import socket
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"network access attempted: {args!r}")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(socket, "create_connection", refuse)
+
+
+def imagenet_input(image) -> torch.Tensor:
+    """``(H, W, 3)`` uint8 -> ``(1, 3, 224, 224)`` float RGB in [0, 1], the whole image resized."""
+    import numpy as np
+    from PIL import Image
+
+    resized = np.array(Image.fromarray(image).resize((224, 224), Image.BILINEAR))
+    return torch.from_numpy(resized).permute(2, 0, 1)[None].float() / 255
+
+
+@pytest.fixture(scope="module")
+def lite0_classifier():
+    from kppaf_core.learning.model import EfficientNetLite0, load_lite0_weights
+
+    net = EfficientNetLite0().eval()
+    assert len(load_lite0_weights(net)) == 296  # every tensor of the shipped file, and nothing else
+    return net
+
+
+def test_lite0_weights_classify_the_images_scikit_image_ships(no_network):
+    """The shipped weights are ImageNet's, not merely loadable: a cat and a cup of espresso are recognised.
+    Loaded here, under the network guard (the module's fixture loads before function fixtures apply)."""
+    import skimage.data
+
+    from kppaf_core.learning.model import EfficientNetLite0, load_lite0_weights
+
+    net = EfficientNetLite0().eval()
+    load_lite0_weights(net)
+    # ImageNet-1k classes 285 Egyptian cat and 967 espresso.
+    for image, imagenet_class in ((skimage.data.chelsea(), 285), (skimage.data.coffee(), 967)):
+        with torch.no_grad():
+            p = net(imagenet_input(image)).softmax(-1)[0]  # (1000,)
+        top5 = p.topk(5).indices.tolist()
+        assert imagenet_class in top5, top5
+        assert top5[0] == imagenet_class and p[imagenet_class] > 0.5
+
+
+def test_lite0_agrees_with_the_builder_package(lite0_classifier):
+    """Two implementations of Lite0 (ours, with TensorFlow's SAME padding, and efficientnet-lite-pytorch's)
+    give the same logits from the same file."""
+    import skimage.data
+    from efficientnet_lite_pytorch import EfficientNet
+
+    from kppaf_core.learning.model import lite0_weights_path
+
+    ref = EfficientNet.from_name("efficientnet-lite0")
+    ref.load_state_dict(torch.load(lite0_weights_path(), map_location="cpu", weights_only=True), strict=True)
+    x = imagenet_input(skimage.data.chelsea())
+    with torch.no_grad():
+        ours, theirs = lite0_classifier(x), ref.eval()((x * 255 - 127) / 128)  # theirs takes normalised input
+    assert torch.allclose(ours, theirs, atol=1e-4), (ours - theirs).abs().max()
+
+
+def test_lite0_backbone_carries_exactly_the_shipped_weights(lite0_classifier, no_network):
+    from kppaf_core.learning.model import EfficientNetLiteBackbone, initialise_backbone
+
+    torch.manual_seed(0)
+    net = OpenPoseNet(tiny(backbone="efficientnet-lite0", stages=2))
+    cpm_before = {k: v.clone() for k, v in net.backbone.cpm.state_dict().items()}
+    loaded = initialise_backbone(net)
+    assert isinstance(net.backbone, EfficientNetLiteBackbone)
+    reference = lite0_classifier.state_dict()
+    trunk = {k: v for k, v in net.backbone.state_dict().items() if k.startswith(("stem.", "blocks."))}
+    assert len(trunk) == len(loaded) == 90  # stem + blocks 0..4, batch-norm statistics included
+    for k, v in trunk.items():
+        assert torch.equal(v, reference[k]), k
+    assert set(reference) - set(trunk) >= {"blocks.5.depthwise.conv.weight", "head.conv.weight", "fc.weight"}
+    for k, v in net.backbone.cpm.state_dict().items():  # OpenPose's extra convs: not in Lite0, left as they were
+        assert torch.equal(v, cpm_before[k]), k
+    # Stride 8 before and after the extra convs; the maps of every stage at H/8 x W/8.
+    net.eval()
+    x = torch.rand(2, 3, 64, 48)
+    with torch.no_grad():
+        trunk_out = net.backbone.blocks(net.backbone.stem(x))
+        feats = net.backbone(x)
+        heatmaps, pafs = net(x)
+    assert trunk_out.shape == (2, 40, 8, 6)
+    assert feats.shape == (2, net.backbone.out_channels, 8, 6)
+    assert [tuple(h.shape) for h in heatmaps] == [(2, 9, 8, 6)] * 2
+    assert [tuple(p.shape) for p in pafs] == [(2, 24, 8, 6)] * 2
+
+
+def test_lite0_input_is_normalised_as_its_weights_were_trained():
+    from kppaf_core.learning.model import LITE0_MEAN
+
+    net = OpenPoseNet(tiny(backbone="efficientnet-lite0")).eval()
+    seen = []
+    net.backbone.register_forward_hook(lambda m, inp, out: seen.append(inp[0]))
+    with torch.no_grad():
+        net(torch.tensor(LITE0_MEAN).view(1, 3, 1, 1).expand(1, 3, 16, 16).clone())
+        net(torch.ones(1, 3, 16, 16))
+    assert seen[0].abs().max() < 1e-6  # pixel value 127 -> 0
+    assert torch.allclose(seen[1], torch.full_like(seen[1], 1.0))  # 255 -> (255 - 127) / 128 = 1
+
+
+def test_no_pretrained_and_other_backbones_start_from_scratch():
+    from kppaf_core.learning.model import initialise_backbone
+
+    assert initialise_backbone(OpenPoseNet(tiny(backbone="efficientnet-lite0", pretrained=False))) == []
+    assert initialise_backbone(OpenPoseNet(tiny(backbone="mobilenet"))) == []
+    assert initialise_backbone(OpenPoseNet(tiny())) == []  # vgg19 ships no weights
+
+
+def test_lite0_file_fits_only_the_lite0_backbone(tmp_path, full_width_net):
+    from kppaf_core.learning.model import lite0_weights_path
+
+    with pytest.raises(ValueError, match="fit only backbone='efficientnet-lite0'"):
+        load_backbone_weights(full_width_net, lite0_weights_path())
+    # A Lite0 file with a block missing: strict loading names the missing keys.
+    state = torch.load(lite0_weights_path(), map_location="cpu", weights_only=True)
+    del state["_blocks.2._depthwise_conv.weight"]
+    state["_blocks.0._extra.weight"] = torch.zeros(1)
+    path = tmp_path / "partial_lite0.pth"
+    torch.save(state, path)
+    net = OpenPoseNet(tiny(backbone="efficientnet-lite0"))
+    with pytest.raises(ValueError, match=r"partial_lite0\.pth.*not EfficientNet-Lite0's.*_blocks\.0\._extra\.weight"):
+        load_backbone_weights(net, path, strict=True)
+    del state["_blocks.0._extra.weight"]
+    torch.save(state, path)
+    with pytest.raises(ValueError, match=r"partial_lite0\.pth.*missing.*backbone\.blocks\.2\.depthwise\.conv\.weight"):
+        load_backbone_weights(net, path, strict=True)
+
+
+def test_old_configs_load_and_default_to_pretrained():
+    d = ModelConfig.small().to_dict()
+    del d["pretrained"], d["backbone_weights"]  # a checkpoint written before these fields
+    cfg = ModelConfig.from_dict(d)
+    assert cfg.pretrained and cfg.backbone_weights is None and cfg == ModelConfig.small()
+    assert ModelConfig(backbone_weights=Path("/w/vgg19.pth")).backbone_weights == "/w/vgg19.pth"  # plain text
+
+
+def test_shipped_demo_models_still_load():
+    from kppaf_core.learning import checkpoint as ckpt
+
+    for path in sorted((Path(__file__).parents[2] / "keypoint_sets" / "demo_models").glob("*.pt")):
+        c = ckpt.load(path)
+        net = OpenPoseNet(c.config.model)
+        net.load_state_dict(c.state["model"])  # strict: every key fits
+
+
+# ---- --model.backbone-weights: a local torchvision VGG-19 file ---------------------------------------
+
+
+def torchvision_style_vgg19(net: OpenPoseNet) -> dict[str, torch.Tensor]:
+    """The first 10 convs of a freshly built VGG backbone, renamed as torchvision's ``vgg19().features``
+    numbers its layers (conv, ReLU and pool each take an index), plus keys of later layers torchvision has."""
+    conv_idx = [0, 2, 5, 7, 10, 12, 14, 16, 19, 21]
+    state: dict[str, torch.Tensor] = {}
+    for block, idx in zip(net.backbone.vgg_convs(), conv_idx):
+        state[f"features.{idx}.weight"] = block.conv.weight.detach().clone()
+        state[f"features.{idx}.bias"] = block.conv.bias.detach().clone()
+    state["features.23.weight"] = torch.zeros(512, 512, 3, 3)  # conv4_3: past OpenPose's cut, ignored
+    state["classifier.0.weight"] = torch.zeros(4, 4)
+    return state
+
+
+def test_backbone_weights_file_initialises_a_new_vgg19_run(tmp_path):
+    from kppaf_core.learning.model import initialise_backbone
+
+    cfg = ModelConfig(stages=1, refine_kernel=1)
+    torch.manual_seed(0)
+    source = OpenPoseNet(cfg)
+    path = tmp_path / "vgg19-imagenet.pth"
+    torch.save(torchvision_style_vgg19(source), path)
+    torch.manual_seed(1)
+    net = OpenPoseNet(dataclasses.replace(cfg, backbone_weights=str(path)))
+    loaded = initialise_backbone(net)
+    assert len(loaded) == 20
+    for a, b in zip(net.backbone.vgg_convs(), source.backbone.vgg_convs()):
+        assert torch.equal(a.conv.weight, b.conv.weight) and torch.equal(a.conv.bias, b.conv.bias)
+    assert not torch.equal(net.backbone.conv4_3_CPM.conv.weight, source.backbone.conv4_3_CPM.conv.weight)
+
+
+def test_backbone_weights_that_do_not_fit_name_the_file_and_keys(tmp_path):
+    from kppaf_core.learning.model import initialise_backbone
+
+    cfg = ModelConfig(stages=1, refine_kernel=1)
+    state = torchvision_style_vgg19(OpenPoseNet(cfg))
+    del state["features.7.bias"]
+    partial = tmp_path / "partial.pth"
+    torch.save(state, partial)
+    with pytest.raises(ValueError, match=r"partial\.pth.*missing.*'backbone\.conv2_2\.conv\.bias'"):
+        initialise_backbone(OpenPoseNet(dataclasses.replace(cfg, backbone_weights=str(partial))))
+    resnet = tmp_path / "resnet50.pth"
+    torch.save({"conv1.weight": torch.zeros(64, 3, 7, 7), "bn1.weight": torch.zeros(64)}, resnet)
+    with pytest.raises(ValueError, match=r"resnet50\.pth: no backbone weights found.*'bn1\.weight', 'conv1\.weight'.*"
+                       r"model's keys \('backbone\.conv1_1\.conv\.weight'"):
+        initialise_backbone(OpenPoseNet(dataclasses.replace(cfg, backbone_weights=str(resnet))))
+    garbage = tmp_path / "notes.txt"
+    garbage.write_text("not weights")
+    with pytest.raises(ValueError, match=r"notes\.txt: not a torch state-dict file"):
+        initialise_backbone(OpenPoseNet(dataclasses.replace(cfg, backbone_weights=str(garbage))))
+
+
+def torchvision_style_mobilenet_v2(net: OpenPoseNet) -> dict[str, torch.Tensor]:
+    """A freshly built MobileNet backbone renamed as torchvision's ``mobilenet_v2().features`` names it:
+    ``features.0`` the stem (conv ``.0``, batch norm ``.1``); in ``features.N.conv`` of block N, for the first
+    block dw ``0.0``/``0.1`` and project ``1``/``2``, for the others expand ``0.0``/``0.1``, dw ``1.0``/``1.1``
+    and project ``2``/``3``; plus keys of its later blocks and classifier, which do not fit ours."""
+    bb = net.backbone
+    fields = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+    state: dict[str, torch.Tensor] = {}
+
+    def put(conv_key: str, bn_key: str, block) -> None:
+        state[f"{conv_key}.weight"] = block.conv.weight.detach().clone()
+        for f in fields:
+            state[f"{bn_key}.{f}"] = getattr(block.bn, f).detach().clone()
+
+    put("features.0.0", "features.0.1", bb.stem)
+    for n in range(1, 14):
+        convs = list(getattr(bb, f"block{n}").block)
+        names = [("conv.0.0", "conv.0.1"), ("conv.1", "conv.2")] if n == 1 else \
+            [("conv.0.0", "conv.0.1"), ("conv.1.0", "conv.1.1"), ("conv.2", "conv.3")]
+        for block, (c, b) in zip(convs, names, strict=True):
+            put(f"features.{n}.{c}", f"features.{n}.{b}", block)
+    state["features.14.conv.0.0.weight"] = torch.zeros(576, 96, 1, 1)  # its stride-32 blocks: ignored
+    state["classifier.1.weight"] = torch.zeros(1000, 1280)
+    return state
+
+
+def test_backbone_weights_loads_torchvision_mobilenet_v2(tmp_path):
+    from kppaf_core.learning.model import initialise_backbone
+
+    cfg = ModelConfig(backbone="mobilenet", width_mult=1.0, batch_norm=True, stages=1, refine_kernel=1)
+    torch.manual_seed(0)
+    source = OpenPoseNet(cfg)
+    for m in source.modules():  # batch-norm statistics that differ from a fresh model's
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.normal_()
+    path = tmp_path / "mobilenet_v2-imagenet.pth"
+    torch.save(torchvision_style_mobilenet_v2(source), path)
+    torch.manual_seed(1)
+    net = OpenPoseNet(dataclasses.replace(cfg, backbone_weights=str(path)))
+    loaded = initialise_backbone(net)
+    assert len(loaded) == 39 * 6  # stem + 13 blocks: 39 convs, each with its batch norm's 5 tensors
+    src, dst = source.backbone.state_dict(), net.backbone.state_dict()
+    for k in src:
+        if not k.startswith("cpm"):
+            assert torch.equal(dst[k], src[k]), k
+    assert not torch.equal(dst["cpm1_pw.conv.weight"], src["cpm1_pw.conv.weight"])  # not MobileNetV2's: random
+    with pytest.raises(ValueError, match="--model.batch-norm"):
+        initialise_backbone(OpenPoseNet(dataclasses.replace(cfg, batch_norm=False, backbone_weights=str(path))))
+    with pytest.raises(ValueError, match=r"mobilenet_v2-imagenet\.pth.*fit only backbone='mobilenet'"):
+        initialise_backbone(OpenPoseNet(ModelConfig(stages=1, refine_kernel=1, backbone_weights=str(path))))
+    with pytest.raises(ValueError, match=r"features\.0\.0\.weight.*\(32, 3, 3, 3\).*expected \(8, 3, 3, 3\)"):
+        initialise_backbone(OpenPoseNet(dataclasses.replace(cfg, width_mult=0.25, backbone_weights=str(path))))
