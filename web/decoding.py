@@ -107,9 +107,7 @@ def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, params: S.D
 def results_instances(rows: Sequence) -> tuple[list, dict[str, float]]:
     """A results CSV's rows of one frame (``kppaf_core.data.bop.PoseResult``) as predicted instances with
     poses only, and the frame's time (ms) when the CSV gives one."""
-    from kppaf_core.inference.predict import PredictedInstance
+    from kppaf_core.evaluation.evaluate import instances_from_results
 
-    out = [PredictedInstance(r.obj_id, np.zeros((0, 2)), np.zeros(0), r.score, r.R, r.t_mm, np.zeros(0, bool),
-                             float("nan")) for r in rows]
-    times = [r.time_s for r in rows if r.time_s >= 0]
-    return out, ({"total": times[0] * 1e3} if times else {})
+    out, time_s = instances_from_results(rows)
+    return out, ({"total": time_s * 1e3} if time_s >= 0 else {})

@@ -206,13 +206,10 @@ def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray |
     return tuple(float(v) for v in errors)
 
 
-def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
-                    progress: bool = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
-    """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
-    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth."""
-    obj_ids = [o.obj_id for o in predictor.objects]
-    models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
-                           symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
+def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool, vsd: bool,
+                  min_visib: float) -> EvalResult:
+    """Score every frame's estimates: ``estimate(frame) -> (instances, time_s, image_width, timings_ms)``
+    (``image_width`` or ``timings_ms`` None when unknown). The one loop of both evaluation paths."""
     result = EvalResult(models=models)
     iterator = frames
     if progress:
@@ -220,27 +217,42 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
 
         iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
     for frame in iterator:
-        rgb = frame.load_rgb()
-        pred = predictor(rgb, frame.K)
+        instances, time_s, width, timings = estimate(frame)
         depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
-        scores, rows = score_frame(frame, pred.instances, models, time_s=pred.timings_ms["total"] / 1e3,
-                                   depth_test_mm=depth, min_visib=min_visib)
+        scores, rows = score_frame(frame, instances, models, time_s=time_s, depth_test_mm=depth, min_visib=min_visib)
         result.scores.extend(scores)
         result.estimates.extend(rows)
-        result.image_widths.append(rgb.shape[1])
-        result.timings_ms.append(pred.timings_ms)
+        if width is not None:
+            result.image_widths.append(width)
+        if timings is not None:
+            result.timings_ms.append(timings)
     return result
 
 
-@dataclass(frozen=True, eq=False)
-class _ListedPose:
-    """A results file's pose as the estimate ``score_frame`` matches (a predicted instance's pose fields)."""
+def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
+                    progress: bool = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
+    """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
+    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth."""
+    obj_ids = [o.obj_id for o in predictor.objects]
+    models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
+                           symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
 
-    obj_id: int
-    score: float
-    R_cam_obj: np.ndarray  # (3, 3)
-    t_cam_obj_mm: np.ndarray  # (3,)
-    has_pose: bool = True
+    def estimate(frame):
+        rgb = frame.load_rgb()
+        pred = predictor(rgb, frame.K)
+        return pred.instances, pred.timings_ms["total"] / 1e3, rgb.shape[1], pred.timings_ms
+
+    return _score_frames(frames, estimate, models, progress=progress, vsd=vsd, min_visib=min_visib)
+
+
+def instances_from_results(rows: Sequence) -> tuple[list, float]:
+    """One image's results rows (``bop.PoseResult``) as predicted instances with poses only (no keypoints),
+    and the image's time in seconds (the largest of the rows', as BOP wants one per image; -1 unknown)."""
+    from kppaf_core.inference.predict import PredictedInstance
+
+    instances = [PredictedInstance(r.obj_id, np.zeros((0, 2)), np.zeros(0), r.score, r.R, r.t_mm,
+                                   np.zeros(0, bool), float("nan")) for r in rows]
+    return instances, max((r.time_s for r in rows), default=-1.0)
 
 
 def evaluate_results(results: Sequence, frames: Sequence, dataset, *, obj_ids: Iterable[int] | None = None,
@@ -272,26 +284,12 @@ def evaluate_results(results: Sequence, frames: Sequence, dataset, *, obj_ids: I
     if unused:
         _LOG.warning("%s: %d of %d rows are not of a frame scored: left out", where, unused, len(results))
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd)
-    result = EvalResult(models=models)
-    iterator = frames
-    if progress:
-        from tqdm import tqdm
 
-        iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
-    for frame in iterator:
-        rows = by_image.get((frame.scene_id, frame.im_id), [])
-        ests = [_ListedPose(r.obj_id, r.score, r.R, r.t_mm) for r in rows]
-        time_s = max((r.time_s for r in rows), default=-1.0)
-        depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
-        scores, out_rows = score_frame(frame, ests, models, time_s=time_s, depth_test_mm=depth, min_visib=min_visib)
-        result.scores.extend(scores)
-        result.estimates.extend(out_rows)
-        width = _image_width(frame)
-        if width is not None:
-            result.image_widths.append(width)
-        if time_s >= 0:
-            result.timings_ms.append({"total": time_s * 1e3})
-    return result
+    def estimate(frame):
+        instances, time_s = instances_from_results(by_image.get((frame.scene_id, frame.im_id), []))
+        return instances, time_s, _image_width(frame), ({"total": time_s * 1e3} if time_s >= 0 else None)
+
+    return _score_frames(frames, estimate, models, progress=progress, vsd=vsd, min_visib=min_visib)
 
 
 def _image_width(frame) -> int | None:
