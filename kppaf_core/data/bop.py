@@ -126,6 +126,16 @@ def _bbox(value: Any, where: Path | str, field_: str) -> tuple[int, int, int, in
     return (x, y, w, h)
 
 
+def mask_bbox(mask: np.ndarray) -> list[int]:
+    """BOP's ``[x, y, w, h]`` of a boolean ``(H, W)`` mask (scene_gt_info's ``bbox_obj`` / ``bbox_visib``);
+    ``[-1, -1, -1, -1]`` when it is empty, as BOP writes it."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return [-1, -1, -1, -1]
+    x0, y0 = int(xs.min()), int(ys.min())
+    return [x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1]
+
+
 def _require(entry: Mapping[str, Any], key: str, where: Path | str, prefix: str) -> Any:
     if key not in entry:
         raise _fail(where, f"{prefix}.{key}" if prefix else key, "missing")

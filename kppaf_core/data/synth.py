@@ -45,6 +45,7 @@ import numpy as np
 
 from kppaf_core.atomic import atomic_open, atomic_write_text
 from kppaf_core.config import SynthConfig
+from kppaf_core.data.bop import mask_bbox
 from kppaf_core.geometry import project_cam
 
 __all__ = ["SYNTH_FORMAT_VERSION", "SynthConfig", "SynthError", "SynthSummary", "frame_location", "synthesize"]
@@ -523,24 +524,14 @@ class _FrameData:
     gt_info: list[dict[str, Any]]
 
 
-def _bbox(mask: np.ndarray) -> list[int]:
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, -1, -1]
-    x0, y0 = int(xs.min()), int(ys.min())
-    return [x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1]
-
-
 def _bbox_obj(cfg: SynthConfig, tgt: _Target, R: np.ndarray, t: np.ndarray, mask: np.ndarray) -> list[int]:
     """Box of the whole projected object, parts outside the image included (as BOP's bbox_obj)."""
-    p = tgt.vertices_mm @ R.T + t  # (V, 3)
-    u = cfg.fx * p[:, 0] / p[:, 2] + cfg.cx
-    v = cfg.fy * p[:, 1] / p[:, 2] + cfg.cy
+    u, v = project_cam(tgt.vertices_mm @ R.T + t, cfg.K).T  # (V,) each
     # Pixels whose centre lies within the projection, as the renderer samples pixel centres.
     x0, x1 = int(np.ceil(u.min())), int(np.floor(u.max()))
     y0, y1 = int(np.ceil(v.min())), int(np.floor(v.max()))
     x1, y1 = max(x1, x0), max(y1, y0)
-    mx0, my0, mw, mh = _bbox(mask)
+    mx0, my0, mw, mh = mask_bbox(mask)
     if mw > 0:  # the mask's pixels are inside the box, whatever rasterisation rule the renderer has
         x0, y0, x1, y1 = min(x0, mx0), min(y0, my0), max(x1, mx0 + mw - 1), max(y1, my0 + mh - 1)
     return [x0, y0, x1 - x0 + 1, y1 - y0 + 1]
@@ -559,7 +550,7 @@ def _colour_distractors(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndar
         if not sel.any():
             continue
         if textured:
-            x0, y0, bw, bh = _bbox(sel)
+            x0, y0, bw, bh = mask_bbox(sel)
             pattern = _procedural(rng, bh, bw)  # (bh, bw, 3)
             ys, xs = np.nonzero(sel)
             out[ys, xs] *= pattern[ys - y0, xs - x0] / 255
@@ -626,7 +617,7 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
                    "obj_id": tgt.obj_id})
         gt_info.append({
             "bbox_obj": _bbox_obj(cfg, tgt, p.R, p.t, masks[j]),
-            "bbox_visib": _bbox(masks_visib[j]),
+            "bbox_visib": mask_bbox(masks_visib[j]),
             "px_count_all": int(px_all[j]),
             "px_count_valid": int(px_all[j]),  # a renderer has depth everywhere on the object
             "px_count_visib": int(px_vis[j]),

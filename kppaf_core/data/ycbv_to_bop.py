@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from kppaf_core.atomic import atomic_write_text
-from kppaf_core.data.bop import DatasetError
+from kppaf_core.data.bop import DatasetError, mask_bbox
 from kppaf_core.data.ycbv import ALL_FRAMES, MODEL_FRAME_WARNING, YcbVideoDataset
 
 __all__ = ["MODEL_FRAME_NOTE", "write_bop_copy"]
@@ -43,14 +43,6 @@ MODEL_FRAME_NOTE = ("original YCB-Video model frame (as the release's models/<cl
 
 def _json(path: Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
-
-
-def _bbox(mask: np.ndarray) -> list[int]:
-    """BOP's ``[x, y, w, h]`` of a mask; ``[-1, -1, -1, -1]`` when it is empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, -1, -1]
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
 
 
 def write_bop_copy(dataset: YcbVideoDataset, out: str | os.PathLike[str], *, split: str | None = None,
@@ -143,14 +135,14 @@ def write_bop_copy(dataset: YcbVideoDataset, out: str | os.PathLike[str], *, spl
                         "obj_id": inst.obj_id})
             visib = label == inst.mask_label
             cv2.imwrite(str(scene / "mask_visib" / f"{stem}_{inst.gt_id:06d}.png"), visib.astype(np.uint8) * 255)
-            info: dict[str, Any] = {"bbox_visib": _bbox(visib), "px_count_visib": int(visib.sum())}
+            info: dict[str, Any] = {"bbox_visib": mask_bbox(visib), "px_count_visib": int(visib.sum())}
             if inst.obj_id in render_models:
                 from kppaf_core.data.render import render
 
                 full = render([(render_models[inst.obj_id], inst.R_cam_obj, inst.t_cam_obj_mm)], frame.K, hw).masks[0]
                 cv2.imwrite(str(scene / "mask" / f"{stem}_{inst.gt_id:06d}.png"), full.astype(np.uint8) * 255)
                 n_all = int(full.sum())
-                info.update(bbox_obj=_bbox(full), px_count_all=n_all,
+                info.update(bbox_obj=mask_bbox(full), px_count_all=n_all,
                             px_count_valid=n_all,
                             # label.png and the rendered silhouette differ on a few edge pixels: at most 1
                             visib_fract=min(1.0, float(visib.sum() / n_all)) if n_all else 0.0)
