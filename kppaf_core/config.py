@@ -583,6 +583,33 @@ class SynthConfig:
     """Fraction of frames that get a slight Gaussian blur (sigma 0.4-1 px) before the noise."""
     depth_scale: float = _num(0.1, 0.0, None, lo_open=True)
     """Millimetres per unit of the 16-bit depth images (0.1: up to 6.5 m at 0.1 mm)."""
+    # -- realism (issue 14); the defaults draw the same frames as before these fields existed --------------
+    scene: Literal["floating", "table"] = "floating"
+    """``floating``: targets in uniformly random orientations at ``distance_mm`` in front of a background
+    image. ``table``: targets and distractors resting in stable poses (from the convex hull) on a textured
+    table top over a textured floor, seen by a camera looking down at them from ``camera_distance_mm`` and
+    ``camera_elevation_deg``, as a hand-held or robot camera sees a table (YCB-Video's frames)."""
+    camera_distance_mm: tuple[float, float] = _num((500.0, 1500.0), 0.0, None, lo_open=True, pair=True)
+    """Table scenes: range of the distance from the camera to the point it looks at (near the targets), mm."""
+    camera_elevation_deg: tuple[float, float] = _num((10.0, 80.0), 0.0, 90.0, hi_open=True, pair=True)
+    """Table scenes: range of the camera's angle above the table plane, degrees."""
+    table_distractors: tuple[int, int] = _num((2, 6), 0, None, integer=True, pair=True)
+    """Table scenes: range of the number of distractors resting on the table."""
+    distractor_meshes: tuple[str, ...] = ()
+    """Mesh files (e.g. other objects of the dataset) used as distractors besides the primitive shapes,
+    rendered untextured and coloured like them; never annotated."""
+    shadows: bool = False
+    """Ray-traced shadows of the light (the objects cast them, the table and floor receive them)."""
+    specular: tuple[float, float] = _num((0.0, 0.0), 0.0, None, pair=True)
+    """Range of the weight of the Blinn-Phong highlight (its exponent is drawn log-uniformly in 4-200)."""
+    white_balance: float = _num(0.0, 0.0, 0.5)
+    """Largest relative gain change of one colour channel after rendering (a camera's white balance)."""
+    motion_blur_fraction: float = _num(0.0, 0.0, 1.0)
+    """Fraction of frames blurred along a random line of 3-9 px (camera motion)."""
+    jpeg_fraction: float = _num(0.0, 0.0, 1.0)
+    """Fraction of frames passed through JPEG compression at a quality in ``jpeg_quality``."""
+    jpeg_quality: tuple[int, int] = _num((50, 95), 1, 100, integer=True, pair=True)
+    """Range of the JPEG quality of compressed frames."""
     # Frame i is a test frame when floor((i+1) f) > floor(i f): at f = 1 there would be no training frame.
     test_fraction: float = _num(0.2, 0.0, 1.0, hi_open=True)
     """Fraction of frames in the ``test`` split; frame i is a test frame when floor((i+1) f) > floor(i f)."""
@@ -598,6 +625,11 @@ class SynthConfig:
         _check_fields(self, "render")
         if len(self.image_hw) != 2:
             raise ValueError(f"render.image_hw {self.image_hw!r}: should be (height, width)")
+        _check_choice(self, "render", "scene", ("floating", "table"))
+        if isinstance(self.distractor_meshes, str) or not all(
+                isinstance(m, str) for m in self.distractor_meshes):
+            raise ValueError(f"render.distractor_meshes {self.distractor_meshes!r}: should be a list of file paths")
+        object.__setattr__(self, "distractor_meshes", tuple(self.distractor_meshes))
         if self.backgrounds_dir is not None and not isinstance(self.backgrounds_dir, str):
             object.__setattr__(self, "backgrounds_dir", str(self.backgrounds_dir))
 

@@ -33,7 +33,13 @@ _ORTHO_TOL = 1e-3
 
 @dataclass(frozen=True)
 class Light:
-    """A directional light in the camera frame; shading is ``albedo * colour * (ambient + diffuse * max(0, -n.d))``.
+    """A directional light in the camera frame, with Blinn-Phong shading::
+
+        colour * (albedo * (ambient + lit * diffuse * max(0, n.l)) + lit * specular * max(0, n.h) ** shininess)
+
+    where ``l = -direction_cam`` points to the light, ``h`` is the half vector of ``l`` and the direction to
+    the camera, and ``lit`` is 0 in shadow (``render(..., shadows=True)``), else 1. The highlight is not
+    tinted by the albedo (a dielectric's). With ``specular = 0`` this is plain Lambert shading.
 
     Attributes:
         direction_cam: ``(3,)`` direction the light travels along (normalised on construction); the default,
@@ -41,12 +47,16 @@ class Light:
         ambient: light every visible surface receives, the floor of the shading.
         diffuse: weight of the Lambert term.
         colour: ``(3,)`` RGB multiplier in [0, 1].
+        specular: weight of the Blinn-Phong highlight (0: none).
+        shininess: Blinn-Phong exponent; larger is a smaller, sharper highlight (a smoother surface).
     """
 
     direction_cam: tuple[float, float, float] = (0.0, 0.0, 1.0)
     ambient: float = 0.35
     diffuse: float = 0.65
     colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    specular: float = 0.0
+    shininess: float = 30.0
 
     def __post_init__(self) -> None:
         d = np.asarray(self.direction_cam, dtype=np.float64)
@@ -60,6 +70,8 @@ class Light:
             raise ValueError(f"colour should be a finite (3,) vector, got shape {c.shape}")
         if self.ambient < 0 or self.diffuse < 0:
             raise ValueError(f"ambient and diffuse should be >= 0, got {self.ambient} and {self.diffuse}")
+        if self.specular < 0 or not self.shininess > 0:
+            raise ValueError(f"specular should be >= 0 and shininess > 0, got {self.specular} and {self.shininess}")
         object.__setattr__(self, "direction_cam", tuple(float(x) for x in d / norm))
         object.__setattr__(self, "colour", tuple(float(x) for x in c))
 
@@ -261,6 +273,14 @@ class RenderModel:
         ok &= s > 0
         return ray_idx[ok], tri[ok], s[ok]
 
+    def any_hits(self, origins_obj: np.ndarray, dirs_obj: np.ndarray) -> np.ndarray:
+        """``(N,) bool``: whether each ray ``origins_obj[i] + s * dirs_obj[i]``, ``s > 0``, hits the mesh
+        (model frame; shadow rays)."""
+        if len(dirs_obj) == 0:
+            return np.zeros(0, dtype=bool)
+        return np.asarray(self._intersector.intersects_any(np.ascontiguousarray(origins_obj, dtype=np.float64),
+                                                           np.ascontiguousarray(dirs_obj, dtype=np.float64)))
+
     def albedo(self, tri: np.ndarray, pts_obj: np.ndarray) -> np.ndarray:
         """``(M, 3) float32`` surface colour in [0, 1] at points ``pts_obj (M, 3)`` on faces ``tri (M,)``."""
         if self.colour_source == "flat":
@@ -453,8 +473,33 @@ def _cast_all(items, K: np.ndarray, image_hw) -> tuple[list, list[_Hits], np.nda
 
 # -- public entry points -----------------------------------------------------------------------------------
 
+def _in_shadow(checked, pts_cam: np.ndarray, normals_cam: np.ndarray, to_light_cam: np.ndarray) -> np.ndarray:
+    """``(M,) bool``: whether the ray from each point towards the light hits any item.
+
+    Only the rays that pass through an item's bounding sphere are cast into its BVH. Origins are lifted
+    0.5 mm off the surface along its (camera-facing) normal, so that a face does not shadow itself.
+    """
+    origins = pts_cam + 0.5 * normals_cam
+    shadow = np.zeros(len(pts_cam), dtype=bool)
+    for model, R, t in checked:
+        lo, hi = model.bounds_mm
+        centre = R @ ((lo + hi) / 2) + t
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+        v = centre - origins  # (M, 3)
+        along = v @ to_light_cam  # (M,) ray parameter of the closest approach
+        dist2 = np.einsum("ij,ij->i", v, v) - np.maximum(along, 0.0) ** 2
+        cand = np.flatnonzero(~shadow & (dist2 < radius * radius) & (along > -radius))
+        if len(cand) == 0:
+            continue
+        o_obj = (origins[cand] - t) @ R  # R^T (o - t), row-wise
+        d_obj = np.broadcast_to(R.T @ to_light_cam, (len(cand), 3))
+        shadow[cand[model.any_hits(o_obj, d_obj)]] = True
+    return shadow
+
+
 def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.ndarray, image_hw: tuple[int, int],
-           *, light: Light | None = None, background: np.ndarray | None = None) -> RenderResult:
+           *, light: Light | None = None, background: np.ndarray | None = None,
+           shadows: bool = False, casters: Sequence[int] | None = None) -> RenderResult:
     """Render posed meshes: colour, depth, BOP masks and instance ids.
 
     Args:
@@ -464,6 +509,10 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
         image_hw: ``(H, W)``.
         light: a directional :class:`Light` in the camera frame; default ``Light()`` (a head light).
         background: ``(H, W, 3) uint8`` image shown where nothing is hit; black if None.
+        shadows: cast a shadow ray from every visible surface point towards the light: points whose ray hits
+            any item (itself included) get only the ambient term. The directional light is at infinity.
+        casters: with ``shadows``, the indices of the items that cast shadows (default: all); leaving out
+            large planes that can shadow nothing saves their rays.
 
     Returns:
         A :class:`RenderResult`. Faces are lit two-sided with their flat normal turned towards the camera.
@@ -491,9 +540,14 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
 
     n_items = len(all_hits)
     masks = np.zeros((n_items, h * w), dtype=bool)
-    light_cam = np.asarray(light.direction_cam)
+    if shadows:
+        picked = range(len(checked)) if casters is None else [int(c) for c in casters]
+        if any(c < 0 or c >= len(checked) for c in picked):
+            raise ValueError(f"casters should index the {len(checked)} items, got {list(casters)}")
+        shadow_items = [checked[c] for c in picked]
+    to_light_cam = -np.asarray(light.direction_cam)
     light_rgb = np.asarray(light.colour, dtype=np.float32)
-    for i, ((model, R, _t), hits) in enumerate(zip(checked, all_hits)):
+    for i, ((model, R, t), hits) in enumerate(zip(checked, all_hits)):
         masks[i, hits.pix] = True
         win = owner[hits.pix] == i
         if not win.any():
@@ -501,12 +555,23 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
         tri = hits.tri[win]
         albedo = model.albedo(tri, hits.pts_obj[win])  # (M, 3)
         n = model.face_normals[tri]  # (M, 3)
+        ray = hits.dirs_obj[win]
         # Two-sided: turn each normal towards the camera, i.e. against the ray.
-        facing = np.where(np.einsum("ij,ij->i", n, hits.dirs_obj[win]) > 0, -1.0, 1.0)
-        light_obj = R.T @ light_cam
-        lambert = np.maximum(0.0, -(n @ light_obj) * facing).astype(np.float32)  # (M,)
-        shade = light.ambient + light.diffuse * lambert
-        colour = albedo * light_rgb * shade[:, None]
+        n = n * np.where(np.einsum("ij,ij->i", n, ray) > 0, -1.0, 1.0)[:, None]
+        to_light = R.T @ to_light_cam
+        lambert = np.maximum(0.0, n @ to_light).astype(np.float32)  # (M,)
+        lit = np.ones(len(tri), dtype=np.float32)
+        if shadows:
+            pts_cam = hits.pts_obj[win] @ R.T + t
+            lit[_in_shadow(shadow_items, pts_cam, n @ R.T, to_light_cam)] = 0.0
+        colour = albedo * (light.ambient + light.diffuse * lit * lambert)[:, None]
+        if light.specular > 0:
+            view = -ray / np.linalg.norm(ray, axis=1, keepdims=True)
+            half = view + to_light
+            half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
+            blinn = np.maximum(0.0, np.einsum("ij,ij->i", n, half)) ** light.shininess
+            colour = colour + (light.specular * lit * (lambert > 0) * blinn).astype(np.float32)[:, None]
+        colour = colour * light_rgb
         rgb[hits.pix[win]] = np.rint(np.clip(colour, 0.0, 1.0) * 255).astype(np.uint8)
 
     depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32).reshape(h, w)

@@ -559,8 +559,102 @@ def _colour_distractors(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndar
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class _TableKit:
+    """What table scenes need of the objects, prepared once per call: their resting poses."""
+
+    target_rests: list[Any]  # tabletop.Resting per target
+    distractors: list[_Distractor]  # the primitive pool, then the distractor meshes
+    distractor_rests: list[Any]
+
+
+def _load_distractor_meshes(files: Sequence[str]) -> list[_Distractor]:
+    import trimesh
+
+    from kppaf_core.data import render
+    from kppaf_core.objects.mesh import load_mesh
+
+    out = []
+    for f in files:
+        mesh = load_mesh(Path(f), "auto", geometry_only=True).mesh  # MeshError names the file
+        m = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), process=False)
+        m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.full((len(m.vertices), 4), 255, np.uint8))
+        centre = (m.vertices.min(axis=0) + m.vertices.max(axis=0)) / 2
+        out.append(_Distractor(model=render.RenderModel.from_mesh(m),
+                               radius_mm=float(np.linalg.norm(m.vertices - centre, axis=1).max())))
+    return out
+
+
+def _table_kit(cfg: SynthConfig, targets: Sequence[_Target], pool: Sequence[_Distractor]) -> _TableKit:
+    from kppaf_core.data import tabletop
+
+    distractors = list(pool) + _load_distractor_meshes(cfg.distractor_meshes)
+    return _TableKit(
+        target_rests=[tabletop.resting_poses(t.vertices_mm, np.asarray(t.mesh.faces)) for t in targets],
+        distractors=distractors,
+        distractor_rests=[tabletop.resting_poses(d.model.vertices_mm, d.model.faces) for d in distractors])
+
+
+def _distractor_meshes_sha256(files: Sequence[str]) -> str | None:
+    """A fingerprint of the distractor mesh files' bytes (resuming needs the same meshes)."""
+    if not files:
+        return None
+    h = hashlib.sha256()
+    for f in files:
+        path = Path(f)
+        if not path.is_file():
+            raise SynthError(f"{path}: render.distractor_meshes names a file that does not exist")
+        h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def _camera_effects(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndarray) -> np.ndarray:
+    """White balance, motion blur and JPEG compression of a float RGB frame (each off by default)."""
+    import cv2
+
+    if cfg.white_balance > 0:
+        rgb = rgb * rng.uniform(1 - cfg.white_balance, 1 + cfg.white_balance, 3).astype(np.float32)
+    if cfg.motion_blur_fraction > 0 and rng.random() < cfg.motion_blur_fraction:
+        n = int(rng.integers(3, 10))
+        kernel = np.zeros((n, n), np.float32)
+        a = rng.uniform(0, np.pi)
+        c = (n - 1) / 2
+        for s in np.linspace(-c, c, 2 * n):
+            kernel[int(round(c + s * np.sin(a))), int(round(c + s * np.cos(a)))] = 1.0
+        rgb = cv2.filter2D(rgb, -1, kernel / kernel.sum())
+    if cfg.jpeg_fraction > 0 and rng.random() < cfg.jpeg_fraction:
+        q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+        ok, buf = cv2.imencode(".jpg", np.clip(np.rint(rgb), 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, q])
+        rgb = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED).astype(np.float32)  # channel order is kept as it is
+    return rgb
+
+
+def _draw_table_scene(rng: np.random.Generator, cfg: SynthConfig, targets: Sequence[_Target], kit: _TableKit,
+                      background: np.ndarray) -> tuple[Any, list[_Placed], int]:
+    """Render a table scene: the render result, the targets placed (first in the result's items) and the
+    number of distractors (after them; the table and floor come last)."""
+    from kppaf_core.data import render, tabletop
+
+    chosen, _ = _choose_objects(rng, cfg, len(targets))
+    n_dis = int(rng.integers(cfg.table_distractors[0], cfg.table_distractors[1] + 1))
+    scene = tabletop.sample_table_scene(rng, cfg, [kit.target_rests[c] for c in chosen], kit.distractor_rests,
+                                        n_dis, _procedural)
+    placed = []
+    for k, R, t in scene.targets:
+        tgt = targets[chosen[k]]
+        centre = R @ tgt.centre_obj_mm + t
+        placed.append(_Placed(chosen[k], R, t, centre, tgt.radius_mm))
+    items = [(targets[p.index].model, p.R, p.t) for p in placed]
+    items += [(kit.distractors[k].model, R, t) for k, R, t in scene.distractors]
+    n_obj = len(items)
+    items += scene.planes
+    result = render.render(items, cfg.K, cfg.image_hw, light=scene.light, background=background,
+                           shadows=cfg.shadows, casters=range(n_obj))
+    return result, placed, len(scene.distractors)
+
+
 def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target], pool: Sequence[_Distractor],
-                background_files: Sequence[Path]) -> _FrameData:
+                background_files: Sequence[Path], kit: _TableKit | None = None) -> _FrameData:
     import cv2
 
     from kppaf_core.data import render
@@ -568,6 +662,21 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
     rng = np.random.default_rng([seed, i])
     h, w = cfg.image_hw
     K = cfg.K
+    if cfg.scene == "table":
+        if kit is None:
+            raise ValueError("table scenes need the objects' resting poses (kit)")
+        background = _background(rng, cfg, background_files)
+        for attempt in range(4):
+            result, placed, n_dis = _draw_table_scene(rng, cfg, targets, kit, background)
+            n_t = len(placed)
+            masks = np.asarray(result.masks[:n_t], dtype=bool)
+            masks_visib = np.asarray(result.masks_visib[:n_t], dtype=bool)
+            px_all = masks.reshape(n_t, -1).sum(axis=1)
+            px_vis = masks_visib.reshape(n_t, -1).sum(axis=1)
+            fract = np.where(px_all > 0, px_vis / np.maximum(px_all, 1), 0.0)
+            if fract.max() >= cfg.min_visib_fract:
+                break
+        return _finish_frame(rng, cfg, i, targets, result, placed, n_dis, masks, masks_visib, px_all, px_vis, fract)
     chosen, _ = _choose_objects(rng, cfg, len(targets))
     background = _background(rng, cfg, background_files)
     light = _light(rng, cfg)
@@ -594,15 +703,25 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
         _LOG.debug("frame %d: no target is %.2f visible, drawing its scene again", i, cfg.min_visib_fract)
     else:  # every try failed to place a target: cannot happen with a sane config
         raise SynthError(f"frame {i}: could not place any target in the image; check distance_mm and image_hw")
+    return _finish_frame(rng, cfg, i, targets, result, placed, len(distractors), masks, masks_visib, px_all,
+                         px_vis, fract)
 
-    rgb = _colour_distractors(rng, cfg, np.asarray(result.rgb), np.asarray(result.instance_ids), n_t,
-                              len(distractors))
+
+def _finish_frame(rng: np.random.Generator, cfg: SynthConfig, i: int, targets: Sequence[_Target], result: Any,
+                  placed: Sequence[_Placed], n_dis: int, masks: np.ndarray, masks_visib: np.ndarray,
+                  px_all: np.ndarray, px_vis: np.ndarray, fract: np.ndarray) -> _FrameData:
+    """Colour the distractors, apply the camera's blur, noise and effects, and annotate the targets."""
+    import cv2
+
+    n_t = len(placed)
+    rgb = _colour_distractors(rng, cfg, np.asarray(result.rgb), np.asarray(result.instance_ids), n_t, n_dis)
     rgb = rgb.astype(np.float32)
     if rng.random() < cfg.blur_fraction:
         rgb = cv2.GaussianBlur(rgb, (0, 0), float(rng.uniform(0.4, 1.0)))
     noise_std = float(rng.uniform(*cfg.noise_std))
     if noise_std > 0:
         rgb = rgb + rng.normal(0.0, noise_std, rgb.shape).astype(np.float32)
+    rgb = _camera_effects(rng, cfg, rgb)
     rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
     depth = np.asarray(result.depth_mm, dtype=np.float64)
     depth_png = np.clip(np.rint(depth / cfg.depth_scale), 0, 65535).astype(np.uint16)
@@ -739,6 +858,8 @@ def _settings(seed: int, cfg: SynthConfig, targets: Sequence[_Target], backgroun
                      "symmetries_discrete": t.info.get("symmetries_discrete", []),
                      "symmetries_continuous": t.info.get("symmetries_continuous", [])} for t in targets],
         "backgrounds_sha256": backgrounds_sha,
+        **({"distractor_meshes_sha256": _distractor_meshes_sha256(cfg.distractor_meshes)}
+           if cfg.distractor_meshes else {}),
     }
 
 
@@ -782,6 +903,11 @@ def _check_or_start(out_dir: Path, settings: dict[str, Any], notes: dict[str, An
         if not isinstance(recorded, dict):
             raise SynthError(f"{path}: expected a JSON object")
         compare = {k: v for k, v in recorded.items() if k != "notes"}
+        if isinstance(compare.get("config"), dict):
+            # Fields added since the dataset was begun: their defaults draw the frames they drew before.
+            defaults = json.loads(json.dumps(dataclasses.asdict(SynthConfig())))
+            compare["config"] = {**{k: v for k, v in defaults.items() if k not in compare["config"]},
+                                 **compare["config"]}
         diffs = _differences(compare, settings, "")
         if diffs:
             d = diffs[0]
@@ -877,6 +1003,7 @@ def synthesize(keypoint_files: Sequence[Path | str], out_dir: Path | str, *, fra
     recorded = _check_or_start(out_dir, _settings(seed, cfg, targets, backgrounds_sha), _notes(targets, 0))
     _write_models(out_dir, cfg, targets)
     pool = _distractor_pool()
+    kit = _table_kit(cfg, targets, pool) if cfg.scene == "table" else None
 
     from tqdm import tqdm
 
@@ -899,7 +1026,7 @@ def synthesize(keypoint_files: Sequence[Path | str], out_dir: Path | str, *, fra
                 skipped += 1
                 gts, infos = scene.tables["scene_gt"][key], scene.tables["scene_gt_info"][key]
             else:
-                data = _draw_frame(i, seed, cfg, targets, pool, background_files)
+                data = _draw_frame(i, seed, cfg, targets, pool, background_files, kit)
                 scene.write(im_id, data)
                 written += 1
                 gts, infos = data.gt, data.gt_info

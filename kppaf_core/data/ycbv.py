@@ -354,13 +354,9 @@ class YcbVideoDataset:
                 raise DatasetError(f"{e} (class {obj_id}); note: {MODEL_FRAME_WARNING}") from None
             _LOG.info("%s: read without its materials (%s)", path, e)
             try:
-                mesh = trimesh.load(path, force="mesh", process=False, skip_materials=True)
-            except Exception as err:  # trimesh raises many kinds of errors on bad files
-                raise DatasetError(f"{path}: cannot be read as a mesh ({type(err).__name__}: {err})") from None
-            if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-                raise DatasetError(f"{path}: no triangle mesh in the file (class {obj_id})")
-            mesh.apply_scale(1000.0)  # metres -> mm
-            return mesh
+                return load_mesh(path, "m", geometry_only=True).mesh
+            except MeshError as err:
+                raise DatasetError(f"{err} (class {obj_id})") from None
 
     def model_points_mm(self, obj_id: int) -> np.ndarray:
         """(N, 3) float64 model points of ``models/<class>/points.xyz``, converted from metres to mm.

@@ -68,12 +68,15 @@ def _check_obj_textures(path: Path) -> None:
                 raise MeshError(path, f"texture {tex!r} named in {mtl.name} not found (looked for {mtl.parent / tex})")
 
 
-def load_mesh(path: Path | str, units: Units | Literal["auto"] = "auto") -> LoadedMesh:
+def load_mesh(path: Path | str, units: Units | Literal["auto"] = "auto", *,
+              geometry_only: bool = False) -> LoadedMesh:
     """Load a mesh file into millimetres.
 
     Args:
         path: PLY, OBJ (with its MTL and texture), STL, GLB/GLTF or OFF file.
         units: the file's units; ``"auto"`` detects them from the extent (under 2 units: metres).
+        geometry_only: read the shape alone, ignoring materials and textures (an OBJ whose MTL is missing
+            loads).
 
     Raises:
         MeshError: the file is missing, not a mesh, empty, has NaN or infinite vertices, or names a
@@ -86,10 +89,10 @@ def load_mesh(path: Path | str, units: Units | Literal["auto"] = "auto") -> Load
         raise MeshError(path, "file not found")
     if units not in ("auto", "mm", "m"):
         raise ValueError(f"units should be 'auto', 'mm' or 'm', got {units!r}")
-    if path.suffix.lower() == ".obj":
+    if path.suffix.lower() == ".obj" and not geometry_only:
         _check_obj_textures(path)
     try:
-        loaded = trimesh.load(path, force="mesh", process=False)
+        loaded = trimesh.load(path, force="mesh", process=False, skip_materials=geometry_only)
     except Exception as err:  # trimesh raises many kinds of errors on bad files
         raise MeshError(path, f"cannot be read as a mesh ({type(err).__name__}: {err})") from None
     if not isinstance(loaded, trimesh.Trimesh):

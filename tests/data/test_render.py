@@ -412,3 +412,63 @@ def test_real_ycb_mesh_at_a_typical_pose():
     z = out.depth_mm[visible]
     assert z.min() > 600 - 100 and z.max() < 600 + 100
     assert out.rgb[visible].std(axis=0).min() > 10  # textured, not flat
+
+
+# -- shadows and highlights --------------------------------------------------------------------------------
+
+def _floor_and_cube():
+    """A 400 mm grey floor facing the camera at z = 600 mm and a 60 mm cube in front of it (z 440-500),
+    lit from 30 degrees off the optical axis, towards +x: the shadow falls to the right of the cube."""
+    floor = RenderModel.from_mesh(quad(200.0))
+    items = [(cube(60.0), EYE, np.array([0.0, 0.0, 470.0])), (floor, LOOK_AT_PLUS_Z, np.array([0.0, 0.0, 600.0]))]
+    a = np.radians(30.0)
+    return items, Light(direction_cam=(np.sin(a), 0.0, np.cos(a)), ambient=0.3, diffuse=0.7), np.tan(a)
+
+
+def test_shadows_darken_what_the_light_cannot_reach():
+    items, light, tan_a = _floor_and_cube()
+    plain = render(items, K, (H, W), light=light)
+    shaded = render(items, K, (H, W), light=light, shadows=True)
+    floor_px = plain.instance_ids == 1
+    # A floor point (x, y, 600) is in shadow when its ray to the light crosses the cube: at depth z its x is
+    # x - (600 - z) tan(a), inside +-30 mm for some z in [440, 500], and |y| < 30.
+    rays = pixel_rays(K, H, W)
+    pts = rays * (600.0 / rays[..., 2:3])
+    x, y = pts[..., 0], pts[..., 1]
+    under = floor_px & (x > -30 + 100 * tan_a + 1) & (x < 30 + 160 * tan_a - 1) & (np.abs(y) < 29.0)
+    away = floor_px & ~((x > -30 + 100 * tan_a - 1) & (x < 30 + 160 * tan_a + 1) & (np.abs(y) < 31.0))
+    assert under.sum() > 20 and away.sum() > 100
+    grey = 0.7 * 255
+    np.testing.assert_allclose(shaded.rgb[under][:, 0], grey * 0.3, atol=1)
+    np.testing.assert_allclose(shaded.rgb[away][:, 0], grey * (0.3 + 0.7 * np.cos(np.radians(30))), atol=1)
+    np.testing.assert_array_equal(plain.rgb[away], shaded.rgb[away])
+    assert (plain.rgb[under][:, 0] > grey * 0.8).all()  # without shadows the same pixels are lit
+    # The cube's own faces are lit as before (no face shadows itself), the masks and depth are the same.
+    np.testing.assert_array_equal(plain.rgb[plain.instance_ids == 0], shaded.rgb[plain.instance_ids == 0])
+    np.testing.assert_array_equal(plain.depth_mm, shaded.depth_mm)
+    # Left out of the casters, the cube shadows nothing.
+    uncast = render(items, K, (H, W), light=light, shadows=True, casters=[1])
+    np.testing.assert_array_equal(uncast.rgb, plain.rgb)
+    with pytest.raises(ValueError, match="casters"):
+        render(items, K, (H, W), light=light, shadows=True, casters=[2])
+
+
+def test_blinn_phong_highlight_where_the_half_vector_meets_the_normal():
+    # Head light: the half vector is the view direction, so the highlight sits where the floor faces the
+    # camera (the image centre) and fades towards the borders; specular 0 is plain Lambert.
+    floor = RenderModel.from_mesh(quad(400.0))
+    items = [(floor, LOOK_AT_PLUS_Z, np.array([0.0, 0.0, 300.0]))]
+    base = dict(direction_cam=(0.0, 0.0, 1.0), ambient=0.0, diffuse=0.5)
+    lambert = render(items, K, (H, W), light=Light(**base)).rgb[..., 0].astype(float)
+    shiny = render(items, K, (H, W), light=Light(**base, specular=0.4, shininess=50.0)).rgb[..., 0].astype(float)
+    assert (shiny >= lambert).all()
+    extra = shiny - lambert
+    # At the image centre n.h is almost 1: the highlight is the full 0.4 (clipped at 255).
+    assert extra[23, 31] == pytest.approx(min(255 - lambert[23, 31], 0.4 * 255), abs=2)
+    # A pixel 30 px off-centre sees the floor at atan(30 / 90) off its normal: (cos(theta / 2)) ** 50 smaller.
+    theta = np.arctan(np.hypot(30.0, 0.5) / 90.0)
+    assert extra[23, 1] == pytest.approx(0.4 * 255 * np.cos(theta / 2) ** 50, abs=2)
+    with pytest.raises(ValueError, match="specular"):
+        Light(specular=-0.1)
+    with pytest.raises(ValueError, match="shininess"):
+        Light(shininess=0.0)

@@ -3,6 +3,7 @@ resuming and refusals. Tiny frames (160 x 120, YCB-V's camera scaled) of the shi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -342,3 +343,23 @@ def test_frame_locations_are_unique_and_split_by_fraction() -> None:
     for split in ("train", "test"):
         ids = [(s, i) for sp, s, i in places if sp == split]
         assert ids == sorted(ids) and all(0 <= i < 7 for _, i in ids)
+
+
+def test_datasets_begun_before_the_realism_fields_still_resume(dataset: tuple[Path, object], tmp_path: Path) -> None:
+    # A dataset recorded without the fields added for table scenes (their defaults draw the same frames).
+    root, _ = dataset
+    copy = tmp_path / "old"
+    import shutil
+
+    shutil.copytree(root, copy)
+    path = copy / "synth_config.json"
+    recorded = json.loads(path.read_text())
+    for key in ("scene", "camera_distance_mm", "camera_elevation_deg", "table_distractors", "distractor_meshes",
+                "shadows", "specular", "white_balance", "motion_blur_fraction", "jpeg_fraction", "jpeg_quality"):
+        del recorded["config"][key]
+    path.write_text(json.dumps(recorded))
+    again = synthesize(DEMO, copy, frames=FRAMES, seed=0, cfg=CFG)
+    assert again.frames_written == 0 and again.frames_skipped == FRAMES
+    # A real difference is still refused.
+    with pytest.raises(SynthError, match="config.scene"):
+        synthesize(DEMO, copy, frames=FRAMES, seed=0, cfg=dataclasses.replace(CFG, scene="table"))
