@@ -23,7 +23,10 @@ import numpy as np
 
 from kppaf_core.evaluation import metrics as M
 from kppaf_core.evaluation.registry import AR_COLUMN, METRICS, average_recall, table_columns
-from kppaf_core.evaluation.scores import InstanceScore, ObjectModel
+from kppaf_core.evaluation.scores import MIN_DETECTION_INLIERS, InstanceScore, ObjectModel, detection_rate
+
+DETECTION_COLUMN = "det"
+"""Table key of the detection rate (percent of the targets at least 10 % visible given a pose on >= 4 keypoints)."""
 
 __all__ = ["ObjectModel", "InstanceScore", "EvalResult", "object_models", "score_frame", "target_instances",
            "evaluate_frames", "evaluate_results", "format_table", "curves_png", "write_report"]
@@ -53,9 +56,11 @@ class EvalResult:
             entry: dict[str, float] = {m.column: m.aggregate(m.errors(rows, model), model, width) for m in METRICS}
             entry["n"] = len(rows)
             entry[AR_COLUMN] = average_recall(entry)
+            entry[DETECTION_COLUMN] = detection_rate(rows)
             out[str(oid)] = entry
         if out:
-            out["mean"] = {k: float(np.mean([v[k] for v in out.values()])) for k in table_columns()}
+            out["mean"] = {k: float(np.mean([v[k] for v in out.values()]))
+                           for k in table_columns() + (DETECTION_COLUMN,)}
             out["mean"]["n"] = sum(v["n"] for k, v in out.items() if k != "mean")
         return out
 
@@ -157,9 +162,10 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
                 inf = math.inf
                 no_vsd = None if depth_test_mm is None or model.render_model is None else (inf,) * 10
                 scores.append(InstanceScore(frame.scene_id, frame.im_id, oid, g.gt_id, False, inf, inf, inf, inf, inf,
-                                            no_vsd))
+                                            no_vsd, visib_fract=g.visib_fract))
                 continue
             e = ests[matched[j]]
+            inliers = getattr(e, "inliers", None)
             args = (e.R_cam_obj, e.t_cam_obj_mm, g.R_cam_obj, g.t_cam_obj_mm)
             scores.append(InstanceScore(
                 frame.scene_id, frame.im_id, oid, g.gt_id, True,
@@ -170,6 +176,9 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
                 mspd_px=M.mspd(*args, frame.K, model.pts_mm, model.symmetries),
                 vsd=_vsd(model, e, g, frame.K, depth_test_mm),
                 est_index=est_idx[matched[j]],
+                # A results file's poses carry no keypoints (empty inliers): matched is detected.
+                detected=inliers is None or len(inliers) == 0 or int(np.count_nonzero(inliers)) >= MIN_DETECTION_INLIERS,
+                visib_fract=g.visib_fract,
             ))
     return scores, rows
 
@@ -308,7 +317,10 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
     names = names or {}
     modes = list(tables)
     cols = [m.column for m in METRICS if m.kind == "auc"]
-    head = "| object | " + " | ".join(f"{c} ({m})" if len(modes) > 1 else c for m in modes for c in cols) + " | n |"
+    cols = cols + [DETECTION_COLUMN]
+    title = {DETECTION_COLUMN: "detected %"}
+    head = "| object | " + " | ".join(f"{title.get(c, c)} ({m})" if len(modes) > 1 else title.get(c, c)
+                                     for m in modes for c in cols) + " | n |"
     sep = "|---|" + "---:|" * (len(modes) * len(cols) + 1)
     lines = [head, sep]
     first = tables[modes[0]]

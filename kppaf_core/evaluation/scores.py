@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ObjectModel", "InstanceScore"]
+__all__ = ["DETECTION_MIN_VISIB", "MIN_DETECTION_INLIERS", "InstanceScore", "ObjectModel", "detection_rate"]
 
 
 @dataclass(frozen=True)
@@ -43,3 +43,19 @@ class InstanceScore:
     mspd_px: float
     vsd: tuple[float, ...] | None = None  # VSD error per tau (vsd.VSD_TAU_FRACTIONS), None when not scored
     est_index: int | None = None  # the matched estimate's index in the instances given to score_frame
+    detected: bool = False  # matched to an estimate whose pose rests on at least MIN_DETECTION_INLIERS keypoints
+    visib_fract: float | None = None  # of the ground truth (scene_gt_info.json), None when unknown
+
+
+MIN_DETECTION_INLIERS = 4
+"""An estimate detects its ground truth when its PnP pose has at least this many inlier keypoints (a results
+file's poses, which carry no keypoints, detect when matched)."""
+DETECTION_MIN_VISIB = 0.1
+"""The detection rate counts the ground truths at least this visible (BOP 2019's test targets)."""
+
+
+def detection_rate(rows) -> float:
+    """Percent of the ground truths at least ``DETECTION_MIN_VISIB`` visible (unknown visibility counts) that
+    an estimate detects; NaN when there are none."""
+    counted = [r for r in rows if r.visib_fract is None or r.visib_fract >= DETECTION_MIN_VISIB]
+    return 100.0 * float(np.mean([r.detected for r in counted])) if counted else float("nan")

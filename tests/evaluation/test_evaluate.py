@@ -118,6 +118,38 @@ def test_ground_truths_under_the_minimum_visible_fraction_are_not_targets(tiny):
     assert len(score_frame(unknown, [], models)[0]) == 1
 
 
+def test_detection_rate_counts_poses_on_four_inliers_of_targets_at_least_10_percent_visible(tiny):
+    import dataclasses
+
+    from kppaf_core.evaluation.scores import detection_rate
+
+    ds, frames = tiny
+    models = object_models(ds, [1])
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 2)
+    g1, g2 = [g for g in frame.instances if g.obj_id == 1]
+
+    def with_inliers(gt, n):
+        e = as_estimate(gt)
+        return dataclasses.replace(e, inliers=np.arange(8) < n)
+
+    seen = dataclasses.replace(frame, instances=(dataclasses.replace(g1, visib_fract=0.5),
+                                                 dataclasses.replace(g2, visib_fract=0.5)))
+    scores, _ = score_frame(seen, [with_inliers(g1, 4), with_inliers(g2, 3)], models)
+    by_gt = {s.gt_id: s for s in scores}
+    assert by_gt[g1.gt_id].detected and not by_gt[g2.gt_id].detected and by_gt[g2.gt_id].matched
+    assert detection_rate(scores) == 50.0
+    # A ground truth under 10 % visible is scored but not counted in the rate.
+    hidden = dataclasses.replace(frame, instances=(dataclasses.replace(g1, visib_fract=0.5),
+                                                   dataclasses.replace(g2, visib_fract=0.05)))
+    scores, _ = score_frame(hidden, [with_inliers(g1, 8)], models)
+    assert len(scores) == 2 and detection_rate(scores) == 100.0
+    assert np.isnan(detection_rate([]))
+    # The table's det column, and the Markdown table's "detected %".
+    result = EvalResult(models=models, scores=list(scores), image_widths=[640])
+    assert result.table()["1"]["det"] == 100.0
+    assert "detected %" in format_table({"paf": result.table()})
+
+
 def test_symmetric_object_scores_adds_in_the_add_column(tiny):
     ds, frames = tiny
     models = object_models(ds, [2])
@@ -132,7 +164,7 @@ def test_report_files(tiny, tmp_path):
     tables = {"paf": result.table()}
     paths = write_report(tmp_path, tables, result, dataset_name="tiny_bop", split="test", names={1: "box"})
     md = paths["markdown"].read_text()
-    assert md.startswith("| object | ADD | ADD-S | 2D | n |") and "| box |" in md and "**mean**" in md
+    assert md.startswith("| object | ADD | ADD-S | 2D | detected % | n |") and "| box |" in md and "**mean**" in md
     doc = json.loads(paths["json"].read_text())
     assert doc["tables"]["paf"]["1"]["n"] == sum(s.obj_id == 1 for s in result.scores)
     rows = read_results_csv(paths["csv"])
