@@ -80,6 +80,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "adds": _lazy("kppaf_core.cli.bench_metrics", "bench_adds"),
     "fps": bench_fps,
     "render": _lazy("kppaf_core.cli.bench_render", "bench_render"),
+    "synth": _lazy("kppaf_core.cli.bench_render", "bench_synth_table"),
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
 }

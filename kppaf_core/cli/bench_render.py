@@ -10,7 +10,9 @@ is favoured). trimesh's pure-numpy ``ray_triangle`` intersector is not used as t
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -90,3 +92,36 @@ def bench_render(quick: bool = False) -> BenchEntry:
     base_ms = median_ms(lambda: baseline_depth(meshes, poses, _K_572, _HW), 1 if quick else 3)
     return BenchEntry(f"render_640x480_{label}", value, "ms", 500.0, "trimesh_fullframe_rebuild", base_ms,
                       base_ms / value)
+
+
+def _cpu_ms_per_frame(draw: Callable[[int], object], frames: range) -> float:
+    """Median CPU milliseconds (this process's, not wall-clock) of ``draw(i)`` over ``frames``."""
+    draw(frames[0])  # warm up lazy imports
+    times = []
+    for i in frames:
+        t0 = time.process_time()
+        draw(i)
+        times.append(time.process_time() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def bench_synth_table(quick: bool = False) -> BenchEntry:
+    """CPU milliseconds per 640 x 480 synthetic frame of the table-top scene (resting objects, table and
+    floor, shadows, highlights, camera effects: ``kppaf synth --render.scene table --render.shadows ...``)
+    against the Lambert floating-object frame of the default ``kppaf synth`` in the same run (its
+    ``ratio`` below 1 is what the realism costs). Frames per CPU-second are 1000 / value. The demo objects."""
+    from kppaf_core.config import SynthConfig
+    from kppaf_core.data import synth
+
+    sets = [_DEMO.parent / f"{n}.json" for n in ("box", "can", "bowl")]
+    targets = synth._load_targets(sets)
+    pool = synth._distractor_pool()
+    lambert = SynthConfig()
+    table = SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1,
+                        motion_blur_fraction=0.15, jpeg_fraction=0.5)
+    kit = synth._table_kit(table, targets, pool)
+    frames = range(4 if quick else 16)
+    value = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, table, targets, pool, [], kit), frames)
+    base = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, lambert, targets, pool, []), frames)
+    return BenchEntry("synth_table_frame_640x480", value, "ms", None, "synth_floating_lambert_frame", base,
+                      base / value)

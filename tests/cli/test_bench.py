@@ -40,3 +40,16 @@ def test_click_benchmark_meets_its_target():
     assert entry.name.startswith("click_to_keypoint_100k") and entry.unit == "ms"
     assert entry.meets_target(), f"{entry.value:.1f} ms per click (target {entry.target} ms)"
     assert entry.ratio > 1, "Embree should beat trimesh's pure-numpy intersector"
+
+
+@pytest.mark.slow  # a few seconds: 640 x 480 frames
+def test_synth_benchmark_times_table_frames_against_lambert_frames_in_one_run():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_render import bench_synth_table
+
+    assert "synth" in BENCHMARKS
+    entry = bench_synth_table(quick=True)
+    assert entry.name == "synth_table_frame_640x480" and entry.unit == "ms" and entry.target is None
+    assert entry.value > 0 and entry.baseline_value > 0
+    assert entry.baseline_name == "synth_floating_lambert_frame"
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
