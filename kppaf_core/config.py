@@ -517,6 +517,9 @@ class RunConfig:
     decode: DecodeConfig = field(default_factory=DecodeConfig)
     layout: str = "auto"
     """Dataset layout: auto (told apart by the files), bop, or ycbv (the original YCB-Video release)."""
+    init: str | None = None
+    """A checkpoint whose network weights a new run starts from (fine-tuning; its objects and model config
+    are the run's); None: ImageNet or random initialisation as ``model`` says."""
 
     def __post_init__(self) -> None:
         _check_fields(self, "run")

@@ -306,6 +306,7 @@ def train(
     extend_to: int | None = None,
     split: str | None = None,
     layout: Literal["auto", "bop", "ycbv"] = "auto",
+    init: Path | None = None,
 ) -> int:
     """Train a model on a BOP dataset or a YCB-Video root (original layout) for one or more objects (one
     keypoint set each).
@@ -331,8 +332,11 @@ def train(
         train_split: Split to train on.
         val_split: Split scored (AuC) after each epoch; empty to skip. Skipped, with a note, when it is the
             default (test) and the dataset has no such split.
-        split: Same as --train-split (YCB-Video: an image set, image_sets/NAME.txt; data: every frame).
+        split: Same as --train-split (YCB-Video: an image set, image_sets/NAME.txt, or a path to a .txt list of
+            frames NNNN/NNNNNN; data: every frame).
         layout: Dataset layout; auto tells them apart by their files.
+        init: Fine-tune: start a new run from this checkpoint's weights, keypoint sets, obj_ids and network
+            (e.g. a model trained on synthetic frames, on real ones); the optimiser and schedule start anew.
     """
     import dataclasses
 
@@ -352,16 +356,27 @@ def train(
     elif extend_to is not None:
         raise ValueError("--extend-to continues a finished run: give it with --resume")
     else:
-        if dataset is None or not keypoints or not obj_id:
-            raise ValueError("a new run needs --dataset, --keypoints and --obj-id (or --resume to continue --out)")
-        sets = [kps.load(f) for f in keypoints]
-        if len(sets) != len(obj_id):
-            raise ValueError(f"give one --obj-id per --keypoints file: {len(sets)} files, {len(obj_id)} ids")
-        k = {len(ks.keypoints) for ks in sets}
-        e = {len(ks.edges) for ks in sets}
-        if len(k) > 1 or len(e) > 1:
-            raise ValueError("all keypoint sets of one model need the same numbers of keypoints and edges")
-        model_cfg = dataclasses.replace(model, num_keypoints=k.pop(), num_edges=e.pop(), num_classes=len(sets))
+        if init is not None:
+            start = ckpt.load(init)
+            if keypoints or obj_id:
+                raise ValueError(f"--init {init}: the run takes the checkpoint's keypoint sets and obj_ids; "
+                                 "leave out --keypoints and --obj-id")
+            if model != ModelConfig.small():
+                raise ValueError(f"--init {init}: the run takes the checkpoint's network; leave out --model.*")
+            sets, obj_id, model_cfg = list(start.keypoint_sets), tuple(start.config.obj_ids), start.config.model
+            print(f"fine-tuning {start.path} (step {start.step}): obj_ids {list(obj_id)}")
+        if dataset is None or not (init is not None or (keypoints and obj_id)):
+            raise ValueError("a new run needs --dataset, and --keypoints with --obj-id or --init CHECKPOINT "
+                             "(or --resume to continue --out)")
+        if init is None:
+            sets = [kps.load(f) for f in keypoints]
+            if len(sets) != len(obj_id):
+                raise ValueError(f"give one --obj-id per --keypoints file: {len(sets)} files, {len(obj_id)} ids")
+            k = {len(ks.keypoints) for ks in sets}
+            e = {len(ks.edges) for ks in sets}
+            if len(k) > 1 or len(e) > 1:
+                raise ValueError("all keypoint sets of one model need the same numbers of keypoints and edges")
+            model_cfg = dataclasses.replace(model, num_keypoints=k.pop(), num_edges=e.pop(), num_classes=len(sets))
         from kppaf_core.data.layout import open_dataset
 
         ds = open_dataset(dataset, layout=layout)
@@ -376,7 +391,7 @@ def train(
             val_split = None
         cfg = RunConfig(dataset=str(dataset), obj_ids=tuple(obj_id), train_split=train_split,
                         val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
-                        decode=decode, layout=ds.layout)
+                        decode=decode, layout=ds.layout, init=None if init is None else str(ckpt.resolve(init)))
     metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
     print(f"done: {out / ckpt.CHECKPOINT_NAME}")
     if metrics.get("val"):

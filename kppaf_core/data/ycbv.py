@@ -163,8 +163,14 @@ class YcbVideoDataset:
         return self._read_image_set(image_set)
 
     def _image_set_path(self, image_set: str) -> Path:
+        if isinstance(image_set, str) and image_set.endswith(".txt") and ("/" in image_set or "\\" in image_set):
+            path = Path(image_set)  # a frame list of the user's, outside the (perhaps read-only) root
+            if not path.is_file():
+                raise DatasetError(f"{path}: file not found (a frame list: lines 'NNNN/NNNNNN')")
+            return path
         if not isinstance(image_set, str) or not image_set or "/" in image_set or "\\" in image_set:
-            raise ValueError(f"image_set: expected a name such as 'keyframe', got {image_set!r}")
+            raise ValueError(f"image_set: expected a name such as 'keyframe' or a path to a .txt frame list, "
+                             f"got {image_set!r}")
         name = image_set[:-4] if image_set.endswith(".txt") else image_set
         path = self.root / "image_sets" / f"{name}.txt"
         if not path.is_file():
@@ -210,7 +216,7 @@ class YcbVideoDataset:
         if video_ids is not None:
             wanted = {int(v) for v in video_ids}
             ids = [i for i in ids if i[0] in wanted]
-        split = "data" if image_set is None else image_set.removesuffix(".txt")
+        split = "data" if image_set is None else Path(image_set).name.removesuffix(".txt")
         _LOG.debug("%s: %d frames in %r", self.root, len(ids), split)
         return self._iter_frames(split, ids, None if obj_id is None else int(obj_id))
 

@@ -318,7 +318,14 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
 
     torch.manual_seed(tc.seed)
     model = OpenPoseNet(cfg.model)
-    if not resume:  # a resumed run loads all its weights below; a new one may start from ImageNet's
+    if not resume and cfg.init is not None:  # fine-tuning: every weight from the checkpoint
+        start = ckpt.load(cfg.init, map_location="cpu")
+        if to_dict(start.config.model) != to_dict(cfg.model) or tuple(start.config.obj_ids) != tuple(cfg.obj_ids):
+            raise ValueError(f"{start.path}: init checkpoint has model {start.config.model} for obj_ids "
+                             f"{list(start.config.obj_ids)}; this run has {cfg.model} for {list(cfg.obj_ids)}")
+        model.load_state_dict(start.state["model"])
+        log.info("weights from %s (step %d)", start.path, start.step)
+    elif not resume:  # a resumed run loads all its weights below; a new one may start from ImageNet's
         from kppaf_core.learning.model import initialise_backbone
 
         initialise_backbone(model)
