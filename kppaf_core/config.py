@@ -422,6 +422,14 @@ class ModelConfig:
         base = cls(backbone="mobilenet", width_mult=0.25, stages=3, refine_kernel=3, batch_norm=True)
         return dataclasses.replace(base, **overrides)
 
+    @classmethod
+    def lite0(cls, **overrides: Any) -> ModelConfig:
+        """The default for new runs: :meth:`small`'s stages on the EfficientNet-Lite0 backbone started from
+        ImageNet's weights (shipped in a package, never downloaded); ``backbone="mobilenet"`` gives
+        :meth:`small` back. At the same 600 steps on the demo box it scored ADD-S 17.3 on held-out frames
+        against 1.3 for :meth:`small` (whose steps are about 1.9x faster); see the README's ablation."""
+        return cls.small(backbone="efficientnet-lite0", **overrides)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain types only, so that checkpoints load with ``torch.load(..., weights_only=True)``."""
         return to_dict(self)
@@ -510,7 +518,7 @@ class RunConfig:
     """Object classes the model learns, in channel order."""
     train_split: str = "train"
     val_split: str | None = "test"
-    model: ModelConfig = field(default_factory=ModelConfig.small)
+    model: ModelConfig = field(default_factory=ModelConfig.lite0)
     data: DataConfig = field(default_factory=DataConfig)
     labels: LabelConfig = field(default_factory=LabelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)

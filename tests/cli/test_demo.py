@@ -28,7 +28,7 @@ def test_demo_no_serve_reports_its_table(tmp_path):
     result = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "demo", "--no-serve", "--out", str(out),
                              "--frames", "6"], capture_output=True, text=True, env=ENV, timeout=900)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "| object | ADD | ADD-S | 2D | n |" in result.stdout
+    assert "| object | ADD | ADD-S | 2D | detected % | n |" in result.stdout
     for name in ("demo_box", "demo_can", "demo_bowl"):
         assert re.search(rf"\| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| \d+ \|", result.stdout), result.stdout
     overlays = list((out / "overlays").glob("*.png"))

@@ -142,7 +142,7 @@ def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
     ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
                          "--heatmaps-only", "--max-frames", "2"], capture_output=True, text=True, env=env, timeout=600)
     assert ev.returncode == 0, ev.stdout + ev.stderr
-    assert "| object | ADD (paf) | ADD-S (paf) | 2D (paf) | ADD (heatmaps)" in ev.stdout
+    assert "| object | ADD (paf) | ADD-S (paf) | 2D (paf) | detected % (paf) | ADD (heatmaps)" in ev.stdout
     out = tmp_path / "run" / "eval-test"
     assert {p.name for p in out.iterdir()} >= {"results.md", "results.json", "curves.png"}
     # --min-visib scores only the instances at least that visible (BOP 2019's targets at 0.1): the train split

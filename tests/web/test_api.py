@@ -191,7 +191,7 @@ def test_summary_is_the_papers_table_of_kppaf_eval(client, reference):
     assert row["name"] == "demo_box" and row["n"] == want["1"]["n"]
     assert row["add"] == pytest.approx(want["1"]["ADD"]) and row["adds"] == pytest.approx(want["1"]["ADD-S"])
     assert row["proj2d"] == pytest.approx(want["1"]["2D"]) and row["mssd"] == pytest.approx(want["1"]["MSSD"])
-    assert "| demo_box |" in sm["markdown"] and "| object | ADD | ADD-S | 2D | n |" in sm["markdown"]
+    assert "| demo_box |" in sm["markdown"] and "| object | ADD | ADD-S | 2D | detected % | n |" in sm["markdown"]
     assert [p["metric"] for p in sm["curves"]] == ["ADD(-S)", "ADD-S", "2D"]
     for panel in sm["curves"]:
         (curve,) = panel["curves"]
