@@ -17,11 +17,12 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from kppaf_core.config import LabelConfig
+from kppaf_core.hosts import allowed_hosts_for, host_allowed, origin_allowed
 from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.objects.mesh import keypoint_problems, load_mesh
 from kppaf_core.evaluation.overlay import PALETTE
@@ -75,6 +76,35 @@ def _parse_vec(text: str, what: str) -> tuple[float, float, float]:
     return (vals[0], vals[1], vals[2])
 
 
+
+def guard_websocket(server: Any, allowed_hosts: Sequence[str]) -> None:
+    """Refuse websocket connections from foreign pages: any site the user visits can open
+    ``ws://127.0.0.1:PORT/``, and through the websocket press Save with any file name. A connection whose
+    ``Host`` is not an allowed name (DNS rebinding) or whose ``Origin`` is not the server's own address (see
+    ``kppaf_core.hosts``) is closed (code 1008) before viser handles any of its messages.
+
+    viser has no hook for the handshake, so this checks the connection viser keeps per client
+    (``WebsockServer._live_connections``) in the first connect callback, ahead of viser's own (pinned by
+    ``tests/app/test_server.py``, which drives the protocol with a foreign Origin).
+    """
+    ws = server._websock_server
+
+    async def refuse_foreign(conn: Any) -> None:
+        live = ws._live_connections.get(conn.client_id)
+        if live is None:
+            return
+        headers = live.request.headers
+        hosts, origins = headers.get_all("Host"), headers.get_all("Origin")
+        host, origin = (hosts or [""])[0], (origins or [None])[0]
+        if (len(hosts) == 1 and len(origins) <= 1 and host_allowed(host, allowed_hosts)
+                and origin_allowed(origin, host, allowed_hosts)):
+            return
+        log.warning("refused a websocket connection from Origin %r with Host %r: not this server's page",
+                    origin, host)
+        await live.close(1008, "kppaf author accepts connections from its own page only")
+
+    ws._client_connect_cb.insert(0, refuse_foreign)
+
 class AuthorApp:
     """The authoring server: a viser server, the shared state, autosave.
 
@@ -119,6 +149,7 @@ class AuthorApp:
 
         try:
             self.server = viser.ViserServer(host=host, port=port, label="kppaf author", verbose=False)
+            guard_websocket(self.server, allowed_hosts_for(host))
             self._build_scene()
             self._build_gui()
         except BaseException:

@@ -215,3 +215,45 @@ def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
     assert proc.returncode == 0, rest
     assert f"keypoints saved in {out}" in rest
     assert json.loads(out.read_text())["object"]["name"] == "can"
+
+
+# -- foreign pages ----------------------------------------------------------------------------------------
+
+def _ws(app: AuthorApp, origin: str | None, host: str = "127.0.0.1"):
+    """A websocket to the app with this Origin, its Host header naming ``host`` (the TCP connection goes to
+    127.0.0.1 whatever ``host`` says, as after DNS rebinding)."""
+    import socket
+
+    import viser
+    from websockets.sync.client import connect
+
+    sock = socket.create_connection(("127.0.0.1", app.port), timeout=10)
+    return connect(f"ws://{host}:{app.port}/", sock=sock, origin=origin,
+                   subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10)
+
+
+def test_a_foreign_page_cannot_drive_the_app_over_its_websocket(app, tmp_path):
+    """Any page the user visits can open ws://127.0.0.1:PORT/; with a foreign Origin (or a foreign Host: DNS
+    rebinding) the connection is closed (1008) before one message of the app's state is sent or one of the
+    page's is handled. The app's own page (same Origin) is served as before."""
+    from websockets.exceptions import ConnectionClosed
+
+    for origin, host in (("http://evil.example", "127.0.0.1"), (f"http://evil.example:{app.port}", "evil.example"),
+                         (None, "evil.example"), ("null", "127.0.0.1")):
+        with _ws(app, origin, host) as ws:
+            received = []
+            with pytest.raises(ConnectionClosed) as closed:
+                while True:
+                    received.append(ws.recv(timeout=10))
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008, (origin, host)
+            assert received == [], f"{origin}: the app's state reached a foreign page"
+    time.sleep(0.5)
+    assert not app.server.get_clients()
+    saved_before = (tmp_path / "can.json").read_bytes()
+    # The app's own page: its Origin is the server's address; the state arrives.
+    with _ws(app, f"http://127.0.0.1:{app.port}") as ws:
+        assert ws.recv(timeout=10)
+    # A client that is no page at all (no Origin) is not a foreign page either.
+    with _ws(app, None) as ws:
+        assert ws.recv(timeout=10)
+    assert (tmp_path / "can.json").read_bytes() == saved_before
