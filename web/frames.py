@@ -116,6 +116,12 @@ class Frames:
             raise NotFound(f"frame {ref.id!r} has no rgb/ or gray/ image")
         return self.checked(ref.frame.rgb_path)
 
+    def load_rgb(self, ref: FrameRef) -> "np.ndarray":
+        """The frame's ``(H, W, 3) uint8`` RGB image, read only after the root check: every read of a frame's
+        pixels (image, thumbnail, network maps, overlays) goes through here."""
+        self._rgb_path(ref)
+        return ref.frame.load_rgb()
+
     def image(self, frame_id: str) -> tuple[Path | None, bytes | None, str]:
         """The frame's image: ``(file, None, media type)`` for PNG/JPEG files under the dataset root, else
         ``(None, PNG bytes, "image/png")`` re-encoded (TIFF, ...)."""
@@ -124,7 +130,7 @@ class Frames:
         ext = path.suffix.lower()
         if ext in _BROWSER_IMAGE_EXTS:
             return path, None, "image/png" if ext == ".png" else "image/jpeg"
-        return None, encode.rgb_png(ref.frame.load_rgb()), "image/png"
+        return None, encode.rgb_png(self.load_rgb(ref)), "image/png"
 
     def thumbnail(self, frame_id: str) -> bytes:
         """A small JPEG of the frame (``encode.THUMB_WIDTH`` wide), kept once made."""
@@ -133,8 +139,7 @@ class Frames:
             if frame_id in self._thumbs:
                 self._thumbs.move_to_end(frame_id)
                 return self._thumbs[frame_id]
-        self._rgb_path(ref)
-        data = encode.thumbnail_jpeg(ref.frame.load_rgb())
+        data = encode.thumbnail_jpeg(self.load_rgb(ref))
         with self._lock:
             self._thumbs[frame_id] = data
             while len(self._thumbs) > _MAX_THUMBS:

@@ -67,7 +67,8 @@ class Inspector:
         self.frames = Frames(dataset_root, splits=splits, max_frames=max_frames, layout=layout)
         self.dataset = self.frames.dataset
         self.splits = self.frames.splits
-        self.networks = Networks(checkpoints, device=device, cache=cache, cache_bytes=cache_bytes)
+        self.networks = Networks(checkpoints, load_rgb=self.frames.load_rgb, device=device, cache=cache,
+                                 cache_bytes=cache_bytes)
         self._results = self.frames.read_results(Path(results)) if results is not None else None
         self.source: Literal["checkpoints", "results", "ground_truth"] = (
             "checkpoints" if self.networks else "results" if results is not None else "ground_truth")

@@ -7,7 +7,7 @@ import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -68,8 +68,10 @@ class Networks:
         cache_bytes: most bytes of maps kept.
     """
 
-    def __init__(self, checkpoints: Sequence[Path | str] = (), *, device: str = "cpu", cache: bool = True,
-                 cache_bytes: int = 1 << 30) -> None:
+    def __init__(self, checkpoints: Sequence[Path | str] = (), *, load_rgb: Callable[[FrameRef], np.ndarray],
+                 device: str = "cpu", cache: bool = True, cache_bytes: int = 1 << 30) -> None:
+        """``load_rgb``: the one checked reader of a frame's pixels (``Frames.load_rgb``)."""
+        self._load_rgb = load_rgb
         self.nets: list[Net] = [load_net(Path(c), device) for c in checkpoints]
         self.net_of: dict[int, Net] = {}
         for net in self.nets:
@@ -92,7 +94,7 @@ class Networks:
                 return cached
         if not self.nets:
             raise Unavailable(NO_NETWORK)
-        rgb = ref.frame.load_rgb()
+        rgb = self._load_rgb(ref)
         out = []
         for net in self.nets:
             with net.lock:

@@ -492,6 +492,14 @@ def test_only_files_under_the_dataset_root_are_served(tmp_path):
         assert c.get("/api/frames/test-000001-000001/thumbnail").status_code == 403
         ok = c.get("/api/frames/test-000001-000010/image")
         assert ok.status_code == 200 and ok.content == (tiny.scene_dir("test", 1) / "rgb" / "000010.png").read_bytes()
+    # With a network, the maps are computed from no file outside the root either (they read the image first).
+    app = create_app(tiny.root, splits=["test"], checkpoints=[BOX_CHECKPOINT], precompute=False)
+    with ServerThread(app) as srv, httpx.Client(base_url=srv.url, timeout=60) as c:
+        for what in ("heatmap", "paf"):
+            r = c.get(f"/api/frames/test-000001-000001/{what}", params={"obj_id": 1})
+            assert r.status_code == 403 and "outside the dataset root" in r.json()["message"], what
+        assert c.get("/api/frames/test-000001-000001/overlay").status_code == 403
+        assert c.get("/api/frames/test-000001-000010/heatmap", params={"obj_id": 1}).status_code == 200
 
 
 def test_test_split_is_limited_to_the_bop19_targets(tmp_path):
