@@ -13,7 +13,9 @@ casts it against the full mesh on the server (:mod:`kppaf_app.picking`).
 from __future__ import annotations
 
 import dataclasses
+import html
 import logging
+import re
 import threading
 import time
 from pathlib import Path
@@ -75,6 +77,16 @@ def _parse_vec(text: str, what: str) -> tuple[float, float, float]:
         raise EditError(f"{what}: expected 3 numbers, got {text!r}")
     return (vals[0], vals[1], vals[2])
 
+
+
+_MD_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+\-.!|~>])")
+
+
+def md_escape(text: object) -> str:
+    """User text (keypoint names, messages that quote them) as literal text in viser's markdown: HTML
+    escaped (a name such as ``<img src=...>`` is shown, never rendered or fetched) and markdown punctuation
+    backslash-escaped (a ``|`` cannot break a table, a ``*`` cannot start emphasis)."""
+    return _MD_SPECIAL.sub(r"\\\1", html.escape(str(text), quote=False))
 
 
 def guard_websocket(server: Any, allowed_hosts: Sequence[str]) -> None:
@@ -393,8 +405,9 @@ class AuthorApp:
         self.messages.append(msg)
         del self.messages[:-3]
         if hasattr(self, "gui_status"):
-            self.gui_status.content = "  \n".join(f"{'**' + m + '**' if i == len(self.messages) - 1 else m}"
-                                                  for i, m in enumerate(self.messages))
+            self.gui_status.content = "  \n".join(
+                f"**{md_escape(m)}**" if i == len(self.messages) - 1 else md_escape(m)
+                for i, m in enumerate(self.messages))
         if error and client is not None:
             client.add_notification("kppaf author", msg, color="red", auto_close_seconds=8.0)
 
@@ -557,14 +570,14 @@ class AuthorApp:
 
     def _file_status(self) -> str:
         mesh = self.loaded
-        lines = [f"Mesh: `{mesh.path}` ({len(mesh.mesh.faces):,} faces, file in {mesh.file_units}, "
+        lines = [f"Mesh: {md_escape(mesh.path)} ({len(mesh.mesh.faces):,} faces, file in {mesh.file_units}, "
                  f"diameter {self.diameter:.1f} mm)"]
         if self.autosaver is not None:
             a = self.autosaver
             state = "valid" if not a.last_problems else "incomplete (see the warnings)"
             if a.last_error:
-                state = f"FAILED: {a.last_error}"
-            lines.append(f"Autosave: every edit goes to `{a.path}` within {a.delay_s:g} s; last write: {state}")
+                state = f"FAILED: {md_escape(a.last_error)}"
+            lines.append(f"Autosave: every edit goes to {md_escape(a.path)} within {a.delay_s:g} s; last write: {state}")
         else:
             lines.append("Autosave: off (start with `--keypoints FILE` to save every edit)")
         return "  \n".join(lines)
@@ -587,10 +600,11 @@ class AuthorApp:
         rows = ["| # | name | x | y | z (mm) |", "|---:|---|---:|---:|---:|"]
         for i, k in enumerate(doc.keypoints):
             mark = "**" if k.uid == snap.selected else ""
-            rows.append(f"| {i} | {mark}{k.name}{mark} | {k.xyz[0]:.2f} | {k.xyz[1]:.2f} | {k.xyz[2]:.2f} |")
+            rows.append(f"| {i} | {mark}{md_escape(k.name)}{mark} | {k.xyz[0]:.2f} | {k.xyz[1]:.2f} | {k.xyz[2]:.2f} |")
         self.gui_table.content = "\n".join(rows) if doc.keypoints else "No keypoints yet: click on the object."
         edges = doc.edge_indices()
-        self.gui_edges.content = (f"{len(edges)} edges: " + ", ".join(f"{names[a]}-{names[b]}" for a, b in edges)
+        self.gui_edges.content = (f"{len(edges)} edges: " + ", ".join(f"{md_escape(names[a])}-{md_escape(names[b])}"
+                                                                       for a, b in edges)
                                   if edges else "No edges.")
         sym_labels = [f"{i}: {s.label()}" for i, s in enumerate(doc.symmetries)]
         sym_options = (NONE, *sym_labels)
@@ -602,7 +616,7 @@ class AuthorApp:
             self.gui_object.value = doc.object_name
         if int(self.gui_obj_id.value) != (doc.obj_id or 0):
             self.gui_obj_id.value = doc.obj_id or 0
-        self.gui_problems.content = ("**Warnings:**  \n" + "  \n".join(f"- {p}" for p in snap.problems)
+        self.gui_problems.content = ("**Warnings:**  \n" + "  \n".join(f"- {md_escape(p)}" for p in snap.problems)
                                      if snap.problems else f"{len(names)} keypoints, {len(edges)} edges: no problems.")
         self.gui_file.content = self._file_status()
 
@@ -772,7 +786,8 @@ class AuthorApp:
         rep = quality_report(self.mesh.model, doc.xyz(), n_views=int(self.gui_views.value), diameter_mm=self.diameter)
         names = doc.names()
         warn = rep.warnings(names)
-        self.gui_quality.content = rep.format(names) + ("\n\n**Warnings:**  \n" + "  \n".join(f"- {w}" for w in warn)
+        self.gui_quality.content = rep.format([md_escape(n) for n in names]) + (
+            "\n\n**Warnings:**  \n" + "  \n".join(f"- {md_escape(w)}" for w in warn)
                                                          if warn else "\n\nNo warnings.")
         return f"quality report over {rep.n_views} views ({time.perf_counter() - t0:.1f} s)"
 

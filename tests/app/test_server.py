@@ -129,7 +129,7 @@ def test_gui_actions_report_errors_instead_of_raising(app):
     app.gui_sym_axis.value = "0 0 1"
     app.gui_sym_n.value = 4
     app._action(lambda: app._add_symmetry(discrete=True))(event)
-    assert "4-fold" in app.messages[-1] and "symmetries[0]" in app.gui_problems.content
+    assert "4-fold" in app.messages[-1] and "symmetries\\[0\\]" in app.gui_problems.content
     assert app._drawn_ghosts[1] is not None  # ghost copies drawn
     app._action(app._quality)(event)
     assert "Views with >= 4 visible keypoints" in app.gui_quality.content
@@ -257,3 +257,28 @@ def test_a_foreign_page_cannot_drive_the_app_over_its_websocket(app, tmp_path):
     with _ws(app, None) as ws:
         assert ws.recv(timeout=10)
     assert (tmp_path / "can.json").read_bytes() == saved_before
+
+
+def test_keypoint_names_with_html_or_markdown_are_shown_as_text(app):
+    """A name such as <img src=...> was rendered as HTML by viser's markdown (the image was fetched); every
+    GUI text that quotes a name shows it literally, and a '|' cannot break the keypoint table."""
+    from kppaf_app.server import md_escape
+
+    event = SimpleNamespace(client=None, target=None)
+    app.gui_fps_k.value = 8
+    app._action(lambda: app._fps(replace=True))(event)
+    app._action(app._default_edges)(event)
+    evil = '<img src="http://evil.example/x.png">|*b*'
+    app.state.select(app.state.doc.keypoints[0].uid)
+    app.gui_name.value = evil
+    app._action(app._rename)(event)
+    assert evil in app.state.doc.names()
+    assert "renamed" in app.messages[-1] and evil in app.messages[-1], app.messages[-1]
+    shown = [app.gui_table.content, app.gui_edges.content, app.gui_status.content]
+    for text in shown:
+        assert "<img" not in text and "&lt;img" in text, text
+    assert md_escape(evil) in app.gui_table.content
+    assert md_escape("a|b") == "a\\|b" and md_escape("<b>") == "&lt;b&gt;" and md_escape("kp_1") == "kp\\_1"
+    # The table keeps its 5 columns on the renamed row: the '|' is escaped.
+    row = next(r for r in app.gui_table.content.splitlines() if "&lt;img" in r)
+    assert row.replace("\\|", "").count("|") == 6
