@@ -43,7 +43,7 @@ FrameId = Annotated[str, PathParam(pattern=FRAME_ID_PATTERN, max_length=100,
                                    description="A frame id from /api/frames, e.g. test-000001-000005.")]
 ObjId = Annotated[int, Query(ge=0, le=2**31 - 1, description="BOP object id.")]
 _ERRORS = {400: {"model": S.ErrorResponse}, 403: {"model": S.ErrorResponse}, 404: {"model": S.ErrorResponse},
-           409: {"model": S.ErrorResponse}, 422: {"model": S.ErrorResponse}}
+           409: {"model": S.ErrorResponse}, 413: {"model": S.ErrorResponse}, 422: {"model": S.ErrorResponse}}
 _PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
               "description": "A PNG image."}}
 _IMAGE = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
@@ -94,6 +94,11 @@ def _validation_message(exc: RequestValidationError) -> str:
     return "invalid request: " + "; ".join(parts)
 
 
+MAX_BODY_BYTES = 64 * 1024
+"""The largest request body the server reads (the decode settings are a few hundred bytes): a larger one is
+refused with 413 before it is read, so that a huge POST cannot fill the memory."""
+
+
 class _Guard:
     """ASGI middleware: refuse requests for other ``Host`` names (JSON 400) and from other sites' pages
     (an ``Origin`` that is not this server: JSON 403); add ``nosniff`` and a default ``no-store`` to every
@@ -119,6 +124,32 @@ class _Guard:
             await _error(403, msg)(scope, receive, send)
             return
 
+        length = request_headers.get("content-length")
+        if length is not None and (not length.strip().isdigit() or int(length) > MAX_BODY_BYTES):
+            await _error(413, f"request body of {length[:20]} bytes: at most {MAX_BODY_BYTES} are accepted")(
+                scope, receive, send)
+            return
+        receive_body = receive
+        if length is None and "chunked" in request_headers.get("transfer-encoding", "").lower():
+            # No Content-Length: read the body here, up to the limit, then hand it on.
+            messages, size = [], 0
+            while True:
+                message = await receive()
+                messages.append(message)
+                if message["type"] != "http.request":
+                    break
+                size += len(message.get("body", b""))
+                if size > MAX_BODY_BYTES:
+                    await _error(413, f"request body over {MAX_BODY_BYTES} bytes: at most {MAX_BODY_BYTES} "
+                                 "are accepted")(scope, receive, send)
+                    return
+                if not message.get("more_body", False):
+                    break
+            pending = iter(messages)
+
+            async def receive_body():
+                return next(pending, None) or await receive()
+
         async def send_with_headers(message) -> None:
             if message["type"] == "http.response.start":
                 headers = MutableHeaders(scope=message)
@@ -127,7 +158,7 @@ class _Guard:
                     headers["Cache-Control"] = "no-store"
             await send(message)
 
-        await self.app(scope, receive, send_with_headers)
+        await self.app(scope, receive_body, send_with_headers)
 
 
 def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[Path | str] = (),

@@ -403,6 +403,31 @@ def test_bad_decode_settings_are_rejected(client, body, status):
     assert r.status_code == status and r.json()["message"].startswith("invalid request")
 
 
+def test_request_bodies_over_the_limit_are_refused_before_they_are_read(client, server):
+    """A 400 MB POST to /decode added 1.2 GB of memory: a body over MAX_BODY_BYTES is refused with 413, by its
+    Content-Length before reading it, or as it arrives when it has none (chunked)."""
+    import socket
+
+    from kppaf_web.api import MAX_BODY_BYTES
+
+    fid = frame_ids(client)[0]
+    r = client.post(f"/api/frames/{fid}/decode", content=b" " * (MAX_BODY_BYTES + 1),
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 413 and f"at most {MAX_BODY_BYTES}" in r.json()["message"]
+    # A Content-Length of 400 MB with no body sent: answered at once, nothing is waited for or kept.
+    host, port = server.url.split("//")[1].rstrip("/").split(":")
+    with socket.create_connection((host, int(port)), timeout=10) as s:
+        s.sendall(f"POST /api/frames/{fid}/decode HTTP/1.1\r\nHost: {host}:{port}\r\n"
+                  f"Content-Type: application/json\r\nContent-Length: {400 << 20}\r\n\r\n".encode())
+        status_line = s.recv(4096).split(b"\r\n", 1)[0]
+        assert b" 413 " in status_line, status_line
+    chunks = (b" " * 8192 for _ in range(MAX_BODY_BYTES // 8192 + 2))
+    r = client.post(f"/api/frames/{fid}/decode", content=chunks, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    # Small bodies are read as before.
+    assert client.post(f"/api/frames/{fid}/decode", json={}).status_code == 200
+
+
 def test_decode_settings_are_the_library_decoder_knobs():
     """The API's decoder settings are the knobs of kppaf_core.config, with their defaults and ranges: the
     schema, the sliders and the decoder agree on what is allowed."""
