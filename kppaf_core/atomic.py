@@ -3,8 +3,10 @@ crash leaves the old file or the new one, never half of one."""
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterator
@@ -14,14 +16,37 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+STALE_TMP_S = 60.0
+"""A temporary file of an earlier write older than this (its writer was killed) is removed by the next write."""
+
+
+def _remove_stale_tmps(path: Path) -> None:
+    now = time.time()
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime > STALE_TMP_S:
+                tmp.unlink()
+        except OSError:  # gone already, or not ours to remove: leave it
+            pass
+
+
 @contextmanager
 def atomic_open(path: Path | str, mode: str = "w", **kwargs) -> Iterator[IO]:
     """``with atomic_open(path, "wb") as f: ...``: ``path`` appears, complete, only when the block ends.
 
     The file gets the permissions of the one it replaces, or those a plain ``open`` would give (the umask
-    applied), not the owner-only mode of a temporary file.
+    applied), not the owner-only mode of a temporary file. A symbolic link is written through: its target
+    gets the new content and the link stays. A read-only file is not replaced (``PermissionError``), though
+    its folder would allow it. Temporary files left by killed writers (older than ``STALE_TMP_S``) are
+    removed.
     """
     path = Path(path)
+    if path.is_symlink():
+        path = path.resolve()
+    if path.exists() and (not path.stat().st_mode & 0o222 or not os.access(path, os.W_OK)):
+        # No write bit at all is read-only for everyone, root included (whom os.access lets write anything).
+        raise PermissionError(f"{path}: the file is read-only; make it writable or write elsewhere")
+    _remove_stale_tmps(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         try:

@@ -23,6 +23,7 @@ import numpy as np
 
 from kppaf_core.learning import checkpoint as ckpt
 from kppaf_core.objects import keypoint_set as kps
+from kppaf_core.atomic import atomic_write_text
 from kppaf_core.config import RunConfig, to_dict
 from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
 
@@ -359,7 +360,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     elif path.exists():
         raise ValueError(f"{path} exists: pass --resume to continue that run, or choose another --out")
     if di.is_main:
-        (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
+        atomic_write_text(out_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
     net = DistributedDataParallel(model) if di.world_size > 1 else model
 
     def save(metrics_now: dict) -> None:
@@ -375,6 +376,8 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         bar = tqdm(total=total_steps, initial=step, unit="step", dynamic_ncols=True)
     samples_per_step = tc.batch_size // di.world_size
     log_file = out_dir / "log.jsonl"
+    if di.is_main and resume:
+        _truncate_log(log_file, step)
     while step < total_steps:
         start_batch = step - epoch_start
         if start_batch >= steps_per_epoch:
@@ -439,6 +442,22 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                  "weights_sha256": weights_digest(model)}
     (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2) + "\n")
     return metrics
+
+
+def _truncate_log(log_file: Path, step: int) -> None:
+    """Drop the log lines of steps after ``step`` (run after the checkpoint a resumed run starts from, by a
+    process killed before its next checkpoint), so that the resumed run logs each step once."""
+    if not log_file.is_file():
+        return
+    kept = []
+    for line in log_file.read_text(encoding="utf-8").splitlines():
+        try:
+            if int(json.loads(line)["step"]) > step:
+                continue
+        except (ValueError, KeyError, TypeError):  # a line cut by the kill: dropped too
+            continue
+        kept.append(line + "\n")
+    atomic_write_text(log_file, "".join(kept))
 
 
 def validate(model, objects: Sequence[ObjectSpec], dataset, cfg: RunConfig, device: str) -> dict[str, float]:

@@ -49,7 +49,8 @@ def run_config(dataset: Path, **train) -> RunConfig:
 
 def kppaf_train(dataset: Path, ks: Path, out: Path, *extra: str, env=None, popen=False):
     args = [sys.executable, "-m", "kppaf_core.cli", "train", "--dataset", str(dataset), "--keypoints", str(ks),
-            "--obj-id", "1", "--out", str(out), "--model.width-mult", "0.25", "--model.stages", "2",
+            "--obj-id", "1", "--out", str(out), "--model.backbone", "mobilenet", "--model.width-mult", "0.25",
+            "--model.stages", "2",
             "--data.input-hw", "96", "128", "--train.batch-size", "2", "--train.num-workers", "0",
             "--train.warmup-steps", "2", "--train.lr", "0.002", *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
@@ -112,13 +113,26 @@ def test_killed_run_resumes_to_the_same_weights(tiny, tmp_path):
     b = json.loads((tmp_path / "killed" / "rank0.json").read_text())
     assert a["step"] == b["step"] == 12
     assert a["weights_sha256"] == b["weights_sha256"]
+    # The log holds each step once, as the straight run's does (the killed process had logged steps after
+    # its last checkpoint, which the resumed run trains again).
+    steps = [json.loads(line)["step"] for line in (tmp_path / "killed" / "log.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, 13))
+
+
+def test_a_resumed_run_drops_the_log_lines_after_its_checkpoint(tmp_path):
+    from kppaf_core.learning.train import _truncate_log
+
+    log = tmp_path / "log.jsonl"
+    log.write_text("".join(json.dumps({"step": i, "loss": 1.0}) + "\n" for i in range(1, 8)) + '{"step": 8, "lo')
+    _truncate_log(log, 5)
+    assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3, 4, 5]
 
 
 def test_two_process_ddp_on_cpu(tiny, tmp_path):
     dataset, ks_path = tiny
     args = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29531",
             "-m", "kppaf_core.cli", "train", "--dataset", str(dataset), "--keypoints", str(ks_path), "--obj-id", "1",
-            "--out", str(tmp_path / "ddp"), "--model.width-mult", "0.25", "--model.stages", "2",
+            "--out", str(tmp_path / "ddp"), "--model.backbone", "mobilenet", "--model.width-mult", "0.25", "--model.stages", "2",
             "--data.input-hw", "96", "128", "--train.batch-size", "4", "--train.num-workers", "0",
             "--train.max-steps", "4", "--train.val-frames", "0"]
     result = subprocess.run(args, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True,
@@ -344,7 +358,8 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
                           env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=600)
 
 
-_TINY_FLAGS = ("--model.width-mult", "0.25", "--model.stages", "2", "--data.input-hw", "96", "128",
+_TINY_FLAGS = ("--model.backbone", "mobilenet", "--model.width-mult", "0.25", "--model.stages", "2",
+               "--data.input-hw", "96", "128",
                "--train.batch-size", "2", "--train.num-workers", "0", "--train.max-steps", "2")
 
 
@@ -451,7 +466,7 @@ def test_train_and_eval_on_real_ycbv_frames(tmp_path):
     frames.parent.mkdir()
     frames.write_text("0001/000001\n0001/000002\n0001/000003\n")
     tuned = tmp_path / "tuned"
-    small = _TINY_FLAGS[4:]  # the network's flags come from the checkpoint
+    small = _TINY_FLAGS[6:]  # the network's flags come from the checkpoint
     result = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", tuned, *small)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "fine-tuning" in result.stdout
