@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from kppaf_core import __version__
@@ -140,7 +140,7 @@ class KeypointSet(_Frozen):
     object: ObjectInfo
     mesh: MeshRef
     keypoints: list[Keypoint] = Field(min_length=MIN_KEYPOINTS)
-    edges: list[tuple[int, int]] = Field(description="PAF edges as pairs of 0-based keypoint indices.")
+    edges: list[tuple[StrictInt, StrictInt]] = Field(description="PAF edges as pairs of 0-based keypoint indices.")
     symmetries_discrete: list[list[float]] = Field(
         default_factory=list, description="Discrete symmetries: 4x4 matrices, row-major, 16 numbers, mm."
     )

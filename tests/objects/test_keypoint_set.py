@@ -239,3 +239,16 @@ def test_atomic_writes_keep_the_replaced_files_mode_and_honour_the_umask(tmp_pat
     os.chmod(new, 0o640)
     atomic_write_text(new, "{}\n")
     assert stat.S_IMODE(new.stat().st_mode) == 0o640 and new.read_text() == "{}\n"
+
+
+@pytest.mark.parametrize("edge, problem", [
+    ([True, 1], "edges[0][0]: Input should be a valid integer"),
+    ([0, False], "edges[0][1]: Input should be a valid integer"),
+    ([0.0, 1], "edges[0][0]: Input should be a valid integer"),
+])
+def test_an_edge_holding_a_boolean_is_named_as_the_problem(edge, problem):
+    """JSON true is not keypoint 1: validate said "INVALID, 0 problem(s)" for it."""
+    data = cube_corners_set()
+    data["edges"][0] = edge
+    ks, problems = kps.validate_data(data)
+    assert ks is None and problem in problems, problems
