@@ -152,7 +152,7 @@ class Autosaver:
                 self.saves += 1
             except Exception as err:  # keep the editor running; the next change tries again
                 self.last_error = f"{type(err).__name__}: {err}"
-                log.exception("autosave to %s failed", self.path)
+                log.error("autosave to %s failed: %s", self.path, self.last_error)
         if self.on_write is not None:
             try:
                 self.on_write()

@@ -923,6 +923,11 @@ def author(
     finally:
         app.stop()
     if keypoints is not None:
+        error = app.autosaver.last_error if app.autosaver is not None else None
+        if error is not None:
+            print(f"error: the last save to {keypoints} failed ({error}): the edits since the last good save "
+                  f"({app.autosaver.saves} in this session) are not in that file", file=sys.stderr)
+            return 2
         print(f"keypoints saved in {keypoints}")
     return 0
 

@@ -217,6 +217,28 @@ def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
     assert json.loads(out.read_text())["object"]["name"] == "can"
 
 
+def test_kppaf_author_says_when_its_saves_failed_and_exits_2(tmp_path):
+    """Every autosave failed (the folder cannot hold the file): no "keypoints saved", exit 2 with the error."""
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the keypoints' folder should be")
+    out = blocker / "can.json"
+    proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "author", str(CAN), "--port", "0",
+                             "--keypoints", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        for line in proc.stdout:
+            if line.startswith("kppaf author:"):
+                break
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 2, stderr
+    assert "keypoints saved" not in stdout
+    assert f"the last save to {out} failed (" in stderr and "Traceback" not in stderr
+
+
 # -- foreign pages ----------------------------------------------------------------------------------------
 
 def _ws(app: AuthorApp, origin: str | None, host: str = "127.0.0.1"):
