@@ -166,3 +166,40 @@ class Autosaver:
         self._wake.set()
         self._thread.join(timeout=5)
         self.flush()
+
+
+class EditLock:
+    """One editor per keypoint file: an exclusive ``flock`` on ``.NAME.lock`` beside it, holding the editor's
+    process id, for as long as the editor runs (the kernel drops it when the process dies, kill -9 too).
+
+    Raises:
+        OSError: another process holds the lock; the message names its process id.
+    """
+
+    def __init__(self, path: Path | str):
+        import fcntl
+
+        self.path = Path(path)
+        self.lock_path = self.path.parent / f".{self.path.name}.lock"
+        self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(self._fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(self._fd)
+            raise OSError(f"{self.path} is being edited by another kppaf author (process {holder}); stop that "
+                          "one first, or edit another file") from None
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f"{os.getpid()}\n".encode())
+
+    def release(self) -> None:
+        """Let go of the file (idempotent); the lock file is removed."""
+        import fcntl
+
+        if self._fd is None:
+            return
+        self.lock_path.unlink(missing_ok=True)
+        fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+        self._fd = None

@@ -89,6 +89,20 @@ def md_escape(text: object) -> str:
     return _MD_SPECIAL.sub(r"\\\1", html.escape(str(text), quote=False))
 
 
+def _check_port_free(host: str, port: int) -> None:
+    """viser moves to the next free port without a word: "restarting" while the old server runs would make
+    two editors of one file. An occupied port is an error instead (port 0 picks a free one)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host.strip("[]"), port))
+        except OSError as err:
+            raise OSError(f"port {port} on {host} is in use ({err.strerror}): another kppaf author or server "
+                          "runs there; stop it, or choose another --port (--port 0: any free one)") from None
+
+
 def guard_websocket(server: Any, allowed_hosts: Sequence[str]) -> None:
     """Refuse websocket connections from foreign pages: any site the user visits can open
     ``ws://127.0.0.1:PORT/``, and through the websocket press Save with any file name. A connection whose
@@ -135,6 +149,9 @@ class AuthorApp:
         self.state = AuthoringState(object_name=default_object_name(mesh_path),
                                     symmetry_tol_mm=max(1.0, 0.01 * self.diameter))
         self.keypoints_path = None if keypoints is None else Path(keypoints)
+        if port != 0:
+            _check_port_free(host, port)
+        self._lock = None if self.keypoints_path is None else persist.EditLock(self.keypoints_path)
         self.messages: list[str] = []  # what the status line shows, newest last
         loaded_problems: list[str] = []
         if self.keypoints_path is not None and self.keypoints_path.exists():
@@ -167,6 +184,8 @@ class AuthorApp:
         except BaseException:
             if self.autosaver is not None:
                 self.autosaver.close()
+            if self._lock is not None:
+                self._lock.release()
             raise
         self.state.subscribe(lambda _rev: self.sync())
         if self.autosaver is not None:
@@ -194,6 +213,8 @@ class AuthorApp:
         if self.autosaver is not None:
             self.autosaver.close()
         self.server.stop()
+        if self._lock is not None:
+            self._lock.release()
 
     # -- files -----------------------------------------------------------------------------------------
 

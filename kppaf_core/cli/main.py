@@ -922,13 +922,20 @@ def author(
         pass
     finally:
         app.stop()
-    if keypoints is not None:
-        error = app.autosaver.last_error if app.autosaver is not None else None
-        if error is not None:
-            print(f"error: the last save to {keypoints} failed ({error}): the edits since the last good save "
-                  f"({app.autosaver.saves} in this session) are not in that file", file=sys.stderr)
-            return 2
-        print(f"keypoints saved in {keypoints}")
+    return _author_outcome(app, keypoints)
+
+
+def _author_outcome(app, keypoints: Path | None) -> int:
+    """What ``kppaf author`` says when it stops: where the keypoints are (exit 0), or that the last save
+    failed (exit 2): a session whose edits are not in the file must not end in "saved"."""
+    if keypoints is None:
+        return 0
+    error = app.autosaver.last_error if app.autosaver is not None else None
+    if error is not None:
+        print(f"error: the last save to {keypoints} failed ({error}): the edits since the last good save "
+              f"({app.autosaver.saves} in this session) are not in that file", file=sys.stderr)
+        return 2
+    print(f"keypoints saved in {keypoints}")
     return 0
 
 

@@ -217,26 +217,45 @@ def test_kppaf_author_prints_its_address_and_saves_on_termination(tmp_path):
     assert json.loads(out.read_text())["object"]["name"] == "can"
 
 
-def test_kppaf_author_says_when_its_saves_failed_and_exits_2(tmp_path):
-    """Every autosave failed (the folder cannot hold the file): no "keypoints saved", exit 2 with the error."""
-    blocker = tmp_path / "not_a_folder"
-    blocker.write_text("a file where the keypoints' folder should be")
-    out = blocker / "can.json"
-    proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "author", str(CAN), "--port", "0",
-                             "--keypoints", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+def test_a_session_whose_saves_failed_ends_in_an_error_not_in_saved(tmp_path, capsys):
+    """Every autosave failed (here: the file was made read-only while editing): kppaf author says which save
+    failed and exits 2, instead of "keypoints saved in FILE" and 0."""
+    from kppaf_core.cli.main import _author_outcome
+
+    out = tmp_path / "can.json"
+    app = start(CAN, keypoints=out, port=0, autosave_delay_s=0.0)
     try:
-        for line in proc.stdout:
-            if line.startswith("kppaf author:"):
-                break
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=30)
+        out.chmod(0o444)
+        app.gui_fps_k.value = 8
+        app._action(lambda: app._fps(replace=True))(SimpleNamespace(client=None, target=None))
+        app.autosaver.flush()
+        assert "read-only" in app.autosaver.last_error
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 2, stderr
-    assert "keypoints saved" not in stdout
-    assert f"the last save to {out} failed (" in stderr and "Traceback" not in stderr
+        app.stop()
+    assert _author_outcome(app, out) == 2
+    err = capsys.readouterr()
+    assert f"the last save to {out} failed" in err.err and "read-only" in err.err and "saved in" not in err.out
+    out.chmod(0o644)
+
+
+def test_one_editor_per_file_and_no_silent_port_change(tmp_path):
+    """Two kppaf author on one FILE overwrote each other: the second is refused, naming the first's process;
+    an occupied --port is an error (viser moved to the next port without a word), --port 0 picks a free one."""
+    out = tmp_path / "can.json"
+    first = start(CAN, keypoints=out, port=0)
+    try:
+        with pytest.raises(OSError, match=rf"can.json is being edited by another kppaf author \(process {os.getpid()}\)"):
+            start(CAN, keypoints=out, port=0)
+        with pytest.raises(OSError, match=rf"port {first.port} on 127.0.0.1 is in use"):
+            start(CAN, keypoints=tmp_path / "other.json", port=first.port)
+        second = start(CAN, keypoints=tmp_path / "other.json", port=0)  # another file, any free port
+        assert second.port != first.port
+        second.stop()
+    finally:
+        first.stop()
+    again = start(CAN, keypoints=out, port=0)  # stopped: the file is free again
+    again.stop()
+    assert not (tmp_path / ".can.json.lock").exists()
 
 
 # -- foreign pages ----------------------------------------------------------------------------------------
