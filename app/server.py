@@ -138,8 +138,14 @@ class AuthorApp:
     """
 
     def __init__(self, mesh_path: Path | str, *, keypoints: Path | str | None = None, host: str = "127.0.0.1",
-                 port: int = 8080, units: str = "auto", autosave_delay_s: float = 0.25):
+                 port: int = 8080, units: str = "auto", autosave_delay_s: float = 0.25,
+                 write_dir: Path | str | None = None):
         import viser
+
+        # Save and Export (file names typed in the page) write under this folder only: the folder of the
+        # keypoint file, else the one the app was started in, unless the command line names another.
+        base = write_dir if write_dir is not None else (Path(keypoints).parent if keypoints is not None else Path.cwd())
+        self.write_dir = Path(base).expanduser().resolve()
 
         mesh_path = Path(mesh_path)
         self.loaded = load_mesh(mesh_path, units)  # MeshError names the file
@@ -818,8 +824,20 @@ class AuthorApp:
             raise EditError("give the file to save to (File)")
         return Path(text).expanduser()
 
-    def _save(self) -> str:
+    def _write_path(self) -> Path:
+        """The File box's path for Save and Export: inside ``write_dir`` (symbolic links followed), else an
+        EditError; a relative name is taken relative to ``write_dir``."""
         path = self._path()
+        if not path.is_absolute():
+            path = self.write_dir / path
+        resolved = path.resolve()
+        if not resolved.is_relative_to(self.write_dir):
+            raise EditError(f"{path}: outside {self.write_dir}, the folder this app writes to; start kppaf author "
+                            "with --write-dir to write elsewhere")
+        return resolved
+
+    def _save(self) -> str:
+        path = self._write_path()
         persist.save_validated(self.state, path, self.loaded)
         bak = kps.backup_path(path)
         return f"saved {path}" + (f" (previous version kept as {bak.name})" if bak.exists() else "")
@@ -832,13 +850,15 @@ class AuthorApp:
         return f"loaded {path}" + (f" with {len(warnings)} warning(s)" if warnings else "")
 
     def _export(self) -> str:
-        path = self._path()
+        path = self._write_path()
         written = persist.export_files(self.state, self.loaded, path.parent, path.stem)
         return "wrote " + ", ".join(str(p) for p in written)
 
 
 def start(mesh: Path | str, *, keypoints: Path | str | None = None, host: str = "127.0.0.1", port: int = 8080,
-          units: str = "auto", autosave_delay_s: float = 0.25) -> AuthorApp:
+          units: str = "auto", autosave_delay_s: float = 0.25, write_dir: Path | str | None = None) -> AuthorApp:
     """Start the authoring app on ``host:port`` (port 0: any free port) and return it; ``app.url`` is its
-    address. With ``keypoints`` the set is loaded from that file if it exists and every edit is saved to it."""
-    return AuthorApp(mesh, keypoints=keypoints, host=host, port=port, units=units, autosave_delay_s=autosave_delay_s)
+    address. With ``keypoints`` the set is loaded from that file if it exists and every edit is saved to it.
+    Save and Export write under ``write_dir`` only (default: the keypoint file's folder, else the current one)."""
+    return AuthorApp(mesh, keypoints=keypoints, host=host, port=port, units=units, autosave_delay_s=autosave_delay_s,
+                     write_dir=write_dir)

@@ -883,6 +883,7 @@ def author(
     port: int = 8080,
     host: str = "127.0.0.1",
     units: Units = "auto",
+    write_dir: Path | None = None,
 ) -> int:
     """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
     against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
@@ -896,6 +897,8 @@ def author(
         port: Port of the app (0: any free port).
         host: Address to bind; 127.0.0.1 keeps it on this machine.
         units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+        write_dir: The folder the page's Save and Export may write in (default: the folder of --keypoints, else
+            the current one): a file name typed in the page cannot reach other folders.
     """
     import signal
     import time
@@ -903,7 +906,7 @@ def author(
     from kppaf_app.server import start
     from kppaf_core.hosts import is_loopback
 
-    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units)
+    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir)
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
               file=sys.stderr)

@@ -258,6 +258,43 @@ def test_one_editor_per_file_and_no_silent_port_change(tmp_path):
     assert not (tmp_path / ".can.json.lock").exists()
 
 
+def test_save_and_export_write_only_in_the_apps_folder(tmp_path):
+    """A page (or a slip) cannot make Save or Export write anywhere: only under the folder of --keypoints
+    (or --write-dir); a relative name lands there; a symbolic link leading out is refused too."""
+    work = tmp_path / "work"
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    app = start(CAN, keypoints=work / "can.json", port=0)
+    event = SimpleNamespace(client=None, target=None)
+    try:
+        app.gui_fps_k.value = 8
+        app._action(lambda: app._fps(replace=True))(event)
+        app._action(app._default_edges)(event)
+        for target in (outside / "x.json", work / ".." / "elsewhere" / "y.json"):
+            app.gui_path.value = str(target)
+            app._action(app._save)(event)
+            assert "outside" in app.messages[-1] and "--write-dir" in app.messages[-1], app.messages[-1]
+            app._action(app._export)(event)
+            assert "outside" in app.messages[-1]
+        (work / "link").symlink_to(outside, target_is_directory=True)
+        app.gui_path.value = str(work / "link" / "z.json")
+        app._action(app._save)(event)
+        assert "outside" in app.messages[-1]
+        assert list(outside.iterdir()) == []
+        app.gui_path.value = "copy.json"  # relative: in the app's folder
+        app._action(app._save)(event)
+        assert (work / "copy.json").is_file() and "saved" in app.messages[-1]
+    finally:
+        app.stop()
+    wide = start(CAN, keypoints=work / "can.json", port=0, write_dir=tmp_path)
+    try:
+        wide.gui_path.value = str(outside / "x.json")
+        wide._action(wide._save)(event)
+        assert (outside / "x.json").is_file(), wide.messages[-1]
+    finally:
+        wide.stop()
+
+
 # -- foreign pages ----------------------------------------------------------------------------------------
 
 def _ws(app: AuthorApp, origin: str | None, host: str = "127.0.0.1"):
