@@ -1061,6 +1061,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except RecursionError:  # an input nested beyond what any reader here handles (the readers name their file)
+        print("error: an input file is nested too deeply to be read", file=sys.stderr)
+        return 2
     return int(code or 0)
 
 

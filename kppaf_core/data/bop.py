@@ -171,6 +171,8 @@ def _load_json(path: Path) -> Any:
         raise DatasetError(
             f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})"
         ) from None
+    except RecursionError:
+        raise DatasetError(f"{path}: JSON nested too deeply to be a BOP file") from None
 
 
 def _readonly(arr: np.ndarray) -> np.ndarray:

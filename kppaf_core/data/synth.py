@@ -762,6 +762,8 @@ def _read_json(path: Path) -> Any:
     except json.JSONDecodeError as e:
         raise SynthError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}); remove the scene folder to "
                          "generate it again") from None
+    except RecursionError:
+        raise SynthError(f"{path}: JSON nested too deeply; remove the scene folder to generate it again") from None
 
 
 class _Scene:

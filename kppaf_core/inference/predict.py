@@ -185,7 +185,7 @@ class Predictor:
 
         c = ckpt.load(path)
         model = OpenPoseNet(c.config.model)
-        model.load_state_dict(c.state["model"])
+        ckpt.load_weights(model, c)
         objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(c.keypoint_sets, c.config.obj_ids)]
         return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
                    decode_cfg=decode_cfg or c.config.decode)

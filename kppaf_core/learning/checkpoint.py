@@ -77,14 +77,58 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
         raise ValueError(f"{path}: not a readable kppaf checkpoint ({type(err).__name__}: {err})") from None
     if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: not a kppaf checkpoint of format {FORMAT_VERSION}")
+    _check_fields(path, raw)
     sets = []
     for i, (text, digest) in enumerate(zip(raw["keypoint_sets"], raw["keypoint_set_sha256"])):
         if hashlib.sha256(text.encode()).hexdigest() != digest:
             raise ValueError(f"{path}: keypoint_sets[{i}] does not match its sha256: the checkpoint is corrupt")
         sets.append(kps.loads(text, f"{path}:keypoint_sets[{i}]"))
-    return Checkpoint(path=path, config=from_dict(RunConfig, raw["config"]), keypoint_sets=tuple(sets),
-                      step=int(raw["step"]), epoch=int(raw["epoch"]), state=raw["state"],
-                      metrics=dict(raw.get("metrics", {})))
+    try:
+        config = from_dict(RunConfig, raw["config"])
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{path}: config: {err}") from None
+    if len(sets) != len(config.obj_ids):
+        raise ValueError(f"{path}: {len(sets)} keypoint sets for the {len(config.obj_ids)} obj_ids of its config")
+    return Checkpoint(path=path, config=config, keypoint_sets=tuple(sets), step=int(raw["step"]),
+                      epoch=int(raw["epoch"]), state=raw["state"], metrics=dict(raw.get("metrics", {})))
+
+
+def _check_fields(path: Path, raw: dict) -> None:
+    """The checkpoint's fields, each of the type it must have, or a ValueError naming the field."""
+    import torch
+
+    def fail(field: str, what: str) -> None:
+        raise ValueError(f"{path}: {field}: {what}; the file is not a complete kppaf checkpoint")
+
+    for field, kind in (("config", dict), ("keypoint_sets", list), ("keypoint_set_sha256", list), ("state", dict)):
+        if field not in raw:
+            fail(field, "missing")
+        if not isinstance(raw[field], kind):
+            fail(field, f"expected a {kind.__name__}, got {type(raw[field]).__name__}")
+    for field in ("step", "epoch"):
+        if isinstance(raw.get(field), bool) or not isinstance(raw.get(field), int):
+            fail(field, f"expected an integer, got {raw.get(field)!r}")
+    if not all(isinstance(t, str) for t in raw["keypoint_sets"]) or not all(
+            isinstance(d, str) for d in raw["keypoint_set_sha256"]):
+        fail("keypoint_sets", "expected JSON texts with their sha256 digests")
+    if len(raw["keypoint_sets"]) != len(raw["keypoint_set_sha256"]):
+        fail("keypoint_set_sha256", f"{len(raw['keypoint_set_sha256'])} digests for {len(raw['keypoint_sets'])} sets")
+    weights = raw["state"].get("model")
+    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
+        fail("state.model", "expected the network's weights (a dict of tensors)")
+    if "metrics" in raw and not isinstance(raw["metrics"], dict):
+        fail("metrics", f"expected a dict, got {type(raw['metrics']).__name__}")
+
+
+def load_weights(model, c: Checkpoint) -> None:
+    """Load ``c``'s network weights into ``model`` (built from ``c.config.model``); weights that do not fit
+    it (missing, unexpected, of another shape) are a ValueError naming the file, not a traceback."""
+    try:
+        model.load_state_dict(c.state["model"])
+    except (RuntimeError, KeyError, TypeError) as err:
+        first = str(err).strip().splitlines()
+        raise ValueError(f"{c.path}: its weights do not fit the network its config describes "
+                         f"({' '.join(line.strip() for line in first[:3])[:400]})") from None
 
 
 def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None, weights: dict | None = None
@@ -95,7 +139,11 @@ def slim(src: Path | str, dst: Path | str, *, decode: DecodeConfig | None = None
     state dict of the same network to store instead of ``src``'s (``train.average_checkpoints``)."""
     import dataclasses
 
+    from kppaf_core.learning.model import OpenPoseNet
+
     c = load(src)
+    if weights is None:
+        load_weights(OpenPoseNet(c.config.model), c)  # never ship weights that fit no network
     config = c.config if decode is None else dataclasses.replace(c.config, decode=decode)
     return save(dst, config=config, keypoint_sets=list(c.keypoint_sets), step=c.step, epoch=c.epoch,
                 state={"model": c.state["model"] if weights is None else weights}, metrics=c.metrics)

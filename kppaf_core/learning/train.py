@@ -324,7 +324,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         if to_dict(start.config.model) != to_dict(cfg.model) or tuple(start.config.obj_ids) != tuple(cfg.obj_ids):
             raise ValueError(f"{start.path}: init checkpoint has model {start.config.model} for obj_ids "
                              f"{list(start.config.obj_ids)}; this run has {cfg.model} for {list(cfg.obj_ids)}")
-        model.load_state_dict(start.state["model"])
+        ckpt.load_weights(model, start)
         log.info("weights from %s (step %d)", start.path, start.step)
     elif not resume:  # a resumed run loads all its weights below; a new one may start from ImageNet's
         from kppaf_core.learning.model import initialise_backbone
@@ -345,7 +345,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         saved["train"].pop("max_steps"), asked["train"].pop("max_steps")  # a run may be extended
         if saved != asked:
             raise ValueError(f"{path}: --resume with another config than the run's; use a new --out")
-        model.load_state_dict(c.state["model"])
+        ckpt.load_weights(model, c)
         opt.load_state_dict(c.state["optimizer"])
         sched.load_state_dict(c.state["scheduler"])
         step, epoch, metrics = c.step, c.epoch, c.metrics

@@ -297,6 +297,8 @@ def _parse(text: str, path: Path | str | None) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as err:
         raise KeypointSetError(path, [f"not valid JSON: {err.msg} at line {err.lineno} column {err.colno}"]) from None
+    except RecursionError:
+        raise KeypointSetError(path, ["JSON nested too deeply to be a keypoint set"]) from None
 
 
 def _read(path: Path) -> str:

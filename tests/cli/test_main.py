@@ -339,3 +339,25 @@ def test_eval_of_the_real_frames_own_poses_is_100_for_every_object(tmp_path):
         assert [row[c] for c in ("ADD", "ADD-S", "2D")] == pytest.approx([100.0] * 3), key
         assert [row[c] for c in ("MSSD", "MSPD")] == pytest.approx([1.0] * 2), key
     assert "| 004_sugar_box | 100.0 | 100.0 | 100.0 |" in result.stdout
+
+
+YCBV_MODEL = REPO / "keypoint_sets" / "ycbv" / "ycbv4_synth.pt"
+
+
+@pytest.mark.skipif(not REAL_YCBV.is_dir(), reason=f"{REAL_YCBV} is absent")
+def test_the_shipped_synthetic_model_is_scored_on_the_real_frames(tmp_path):
+    """kppaf eval --dataset ../shared/ycbv_real_dev --checkpoint keypoint_sets/ycbv/ycbv4_synth.pt: the paper's
+    table per object of the four YCB objects, with the detection rate (a few frames of each video here; the
+    README's table is all 60 with VSD)."""
+    frames = tmp_path / "some.txt"
+    frames.write_text("".join(f"{v}/{i:06d}\n" for v in ("0000", "0001", "0002") for i in (1, 10)))
+    result = kppaf("eval", "--dataset", REAL_YCBV, "--checkpoint", YCBV_MODEL, "--split", frames, "--no-vsd",
+                   "--out", tmp_path / "eval")
+    assert result.returncode == 0, result.stderr
+    assert "detected %" in result.stdout
+    table = json.loads((tmp_path / "eval" / "results.json").read_text())["tables"]["paf"]
+    assert set(table) == {"1", "3", "8", "9", "mean"}
+    for key in ("1", "3", "8", "9"):
+        assert table[key]["n"] == 2 and 0.0 <= table[key]["det"] <= 100.0
+    for name in ("002_master_chef_can", "004_sugar_box", "009_gelatin_box", "010_potted_meat_can"):
+        assert f"| {name} |" in result.stdout

@@ -177,6 +177,24 @@ def test_frames_are_read_scene_by_scene(fresh: TinyBop) -> None:
         next(frames)
 
 
+def test_json_nested_too_deeply_is_named_not_a_recursion_traceback(fresh: TinyBop, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    deep = "[" * 100_000 + "]" * 100_000
+    (fresh.scene_dir("test", 1) / "scene_gt.json").write_text(deep)
+    with pytest.raises(DatasetError, match="000001/scene_gt.json: JSON nested too deeply"):
+        next(BopDataset(fresh.root).frames("test"))
+    (tmp_path / "deep.json").write_text(deep)
+    from kppaf_core.objects import keypoint_set as kps
+
+    with pytest.raises(kps.KeypointSetError, match="nested too deeply"):
+        kps.load(tmp_path / "deep.json")
+    result = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "dataset", str(fresh.root)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "nested too deeply" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_obj_id_keeps_that_objects_instances_and_their_gt_ids(tiny: TinyBop) -> None:
     frames = list(BopDataset(tiny.root).frames("test", obj_id=2))
     expected = [

@@ -73,3 +73,74 @@ def test_the_page_draws_the_poses_on_the_real_frames(chromium, real_server):
     finally:
         page.close()
     assert not problems, problems
+
+
+# -- the shipped synthetic-only model on the real frames ------------------------------------------------------
+
+MODEL = REPO / "keypoint_sets" / "ycbv" / "ycbv4_synth.pt"
+
+
+@pytest.fixture(scope="module")
+def model_server():
+    if not (REAL / "data").is_dir():
+        pytest.skip(f"{REAL} is absent")
+    from kppaf_web.api import create_app
+    from kppaf_web.server import ServerThread
+
+    app = create_app(REAL, checkpoints=[MODEL])
+    with ServerThread(app) as srv:
+        assert app.state.inspector.wait_scored(timeout=900)
+        yield srv
+
+
+def _canvas(page) -> str:
+    return page.evaluate("() => document.getElementById('view').toDataURL('image/png')")
+
+
+def test_the_synthetic_model_on_real_frames_heatmaps_skeletons_and_poses(chromium, model_server):
+    """The page with the model trained only on synthetic frames: a real frame where it posed an object that
+    the ground truth has, drawn with its heatmaps, PAFs, skeleton and pose (screenshots of each)."""
+    srv = model_server
+    with httpx.Client(base_url=srv.url, timeout=120) as c:
+        info = c.get("/api/info").json()
+        assert info["num_frames"] == 60
+        posed = None
+        for f in c.get("/api/frames").json()["frames"]:
+            pred = c.get(f"/api/frames/{f['id']}/overlay").json()["prediction"]
+            if any(i["pose"] and i["matched_gt_id"] is not None for i in pred["instances"]):
+                posed = f["id"]
+                break
+        assert posed is not None, "the model posed no object on any real frame"
+        table = c.get("/api/summary").json()["table"]
+        assert {r["key"] for r in table} >= {"1", "3", "8", "9", "mean"}
+    page = chromium.new_page()
+    problems: list[str] = []
+    page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    try:
+        page.goto(srv.url + f"#frame={posed}")
+        idle = "window.kppaf && window.kppaf.busy === 0 && window.kppaf.renders > 0"
+        page.wait_for_function(f"() => {idle} && window.kppaf.state.overlay"
+                               f" && window.kppaf.state.overlay.frame.id === '{posed}'", timeout=TIMEOUT_MS)
+        page.screenshot(path=str(artifact_path("inspect_real_ycbv_model_pose.png")), full_page=True)
+        for layer, name in (("layer-heatmap", "heatmap"), ("layer-paf", "paf")):
+            before, n = _canvas(page), page.evaluate("() => window.kppaf.renders")
+            page.check(f"#{layer}")
+            page.wait_for_function(f"() => {idle} && window.kppaf.renders > {n}", timeout=TIMEOUT_MS)
+            assert _canvas(page) != before, f"{layer} drew nothing on the real frame"
+            page.screenshot(path=str(artifact_path(f"inspect_real_ycbv_model_{name}.png")), full_page=True)
+            n = page.evaluate("() => window.kppaf.renders")
+            page.uncheck(f"#{layer}")
+            page.wait_for_function(f"() => {idle} && window.kppaf.renders > {n}", timeout=TIMEOUT_MS)
+        # The skeleton and the pose are drawn: turning each off changes the picture.
+        for layer in ("layer-skeleton", "layer-pose"):
+            before, n = _canvas(page), page.evaluate("() => window.kppaf.renders")
+            page.uncheck(f"#{layer}")
+            page.wait_for_function(f"() => {idle} && window.kppaf.renders > {n}", timeout=TIMEOUT_MS)
+            assert _canvas(page) != before, f"{layer} was not drawn"
+            n = page.evaluate("() => window.kppaf.renders")
+            page.check(f"#{layer}")
+            page.wait_for_function(f"() => {idle} && window.kppaf.renders > {n}", timeout=TIMEOUT_MS)
+    finally:
+        page.close()
+    assert not problems, problems
