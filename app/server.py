@@ -604,7 +604,8 @@ class AuthorApp:
             state = "valid" if not a.last_problems else "incomplete (see the warnings)"
             if a.last_error:
                 state = f"FAILED: {md_escape(a.last_error)}"
-            lines.append(f"Autosave: every edit goes to {md_escape(a.path)} within {a.delay_s:g} s; last write: {state}")
+            lines.append(f"Autosave: every edit goes to {md_escape(a.path)} within {a.delay_s:g} s; "
+                         f"last write: {state}")
         else:
             lines.append("Autosave: off (start with `--keypoints FILE` to save every edit)")
         return "  \n".join(lines)

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
 
 __all__ = [
-    "STRIDE", "Range", "field_range", "to_dict", "from_dict",
+    "STRIDE", "MAX_KEYPOINTS", "MAX_EDGES", "MAX_CLASSES", "MAX_INPUT_SIDE", "MAX_COORD_MM",
+    "Range", "field_range", "to_dict", "from_dict",
     "PeakConfig", "GroupConfig", "PnPConfig", "DecodeConfig",
     "LabelConfig", "ModelConfig", "DataConfig", "TrainConfig", "RunConfig", "SynthConfig",
     "DECODE_KNOBS", "knob_range", "knob_is_integer", "knob_values", "with_knobs",
@@ -35,6 +36,19 @@ __all__ = [
 
 STRIDE = 8
 """Input pixels per output cell of the network (OpenPose's stride)."""
+
+# Limits, one number each for the whole project (keypoint sets, FPS, models, the inspection API): beyond
+# them memory runs out (FPS of 100,000 keypoints reached 19.7 GB) long before anything useful happens.
+MAX_KEYPOINTS = 1024
+"""Keypoints per object (the paper uses 8)."""
+MAX_EDGES = 4096
+"""PAF edges per object (the paper uses 12)."""
+MAX_CLASSES = 256
+"""Object classes in one network."""
+MAX_INPUT_SIDE = 4096
+"""Network input height or width, pixels."""
+MAX_COORD_MM = 100_000.0
+"""Largest absolute keypoint or symmetry-axis coordinate, mm (100 m: no object is larger)."""
 
 Backbone = Literal["vgg19", "mobilenet", "efficientnet-lite0"]
 Method = Literal["sqpnp", "epnp", "ap3p"]
@@ -349,11 +363,11 @@ class LabelConfig:
 class ModelConfig:
     """The network's architecture. Saved inside every checkpoint (as :meth:`to_dict`)."""
 
-    num_keypoints: int = _num(8, 1, None, integer=True)
+    num_keypoints: int = _num(8, 1, MAX_KEYPOINTS, integer=True)
     """Keypoints per object class (the paper: 8)."""
-    num_edges: int = _num(12, 1, None, integer=True)
+    num_edges: int = _num(12, 1, MAX_EDGES, integer=True)
     """PAF edges per object class (the paper: 12); each edge has an x and a y channel."""
-    num_classes: int = _num(1, 1, None, integer=True)
+    num_classes: int = _num(1, 1, MAX_CLASSES, integer=True)
     """Object classes predicted by one network (the paper found one network per class best)."""
     backbone: Backbone = "vgg19"
     """Feature extractor: ``vgg19`` (OpenPose's first 10 VGG-19 convs + 2), ``mobilenet`` (lighter) or
@@ -444,7 +458,7 @@ class ModelConfig:
 class DataConfig:
     """How frames become network inputs."""
 
-    input_hw: tuple[int, int] = _num((240, 320), 1, None, integer=True)
+    input_hw: tuple[int, int] = _num((240, 320), 1, MAX_INPUT_SIDE, integer=True)
     """Network input height and width in pixels (multiples of the stride)."""
     augment: bool = True
     """Random scale, rotation, translation and colour jitter on training frames."""

@@ -29,6 +29,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from kppaf_core.hosts import LOOPBACK_HOSTS, host_allowed, origin_allowed
 from kppaf_web import schemas as S
+from kppaf_core.config import MAX_EDGES, MAX_KEYPOINTS
 from kppaf_web.errors import BadRequest, Forbidden, NotFound, Unavailable
 from kppaf_web.frames import FRAME_ID_PATTERN
 from kppaf_web.inspector import Inspector
@@ -282,7 +283,8 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
 
     @app.get("/api/frames/{frame_id}/heatmap", response_class=Response, responses={**_PNG, **_ERRORS})
     def heatmap(frame_id: FrameId, obj_id: ObjId,
-                keypoint: Annotated[int | None, Query(ge=0, le=1023, description="Omitted: the maximum over "
+                keypoint: Annotated[int | None, Query(ge=0, le=MAX_KEYPOINTS - 1,
+                                                      description="Omitted: the maximum over "
                                                       "the object's keypoints.")] = None) -> Response:
         """A heatmap as an 8-bit grey PNG at map resolution (value x 255); place it with the overlay's
         ``maps[].A_img_map``."""
@@ -290,7 +292,7 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
 
     @app.get("/api/frames/{frame_id}/paf", response_class=Response, responses={**_PNG, **_ERRORS})
     def paf(frame_id: FrameId, obj_id: ObjId,
-            edge: Annotated[int | None, Query(ge=0, le=1023, description="Omitted: per cell the edge of the "
+            edge: Annotated[int | None, Query(ge=0, le=MAX_EDGES - 1, description="Omitted: per cell the edge of the "
                                               "largest magnitude.")] = None) -> Response:
         """A PAF as an RGB PNG at map resolution: R = 128 + 127 vx, G = 128 + 127 vy, B = 255 |v|."""
         return Response(insp.paf_png(frame_id, obj_id, edge), media_type="image/png")

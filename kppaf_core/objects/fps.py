@@ -117,8 +117,8 @@ def fps_keypoint_set(
         mesh_file: how the set refers to the mesh file; default its file name (the set is expected to be
             saved beside the mesh, or the caller passes a relative path).
     """
-    if k < kps.MIN_KEYPOINTS:
-        raise ValueError(f"k should be at least {kps.MIN_KEYPOINTS}, got {k}")
+    if not kps.MIN_KEYPOINTS <= k <= kps.MAX_KEYPOINTS:
+        raise ValueError(f"k should be in [{kps.MIN_KEYPOINTS}, {kps.MAX_KEYPOINTS}] (the paper uses 8), got {k}")
     xyz, faces, bary = fps_keypoints(loaded.mesh, k, seed=seed, num_samples=num_samples, centre=centre)
     pts, _ = sample_surface(loaded.mesh, 20_000, seed=seed)
     edges = kps.ring_edges(xyz, kps.principal_axis(pts))

@@ -25,7 +25,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence
+from typing import Annotated, Any, Literal, Mapping, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator, model_validator
@@ -33,12 +33,16 @@ from pydantic_core import PydanticCustomError
 
 from kppaf_core import __version__
 from kppaf_core.atomic import atomic_open, atomic_write_text  # noqa: F401  (atomic_write_text re-exported)
+from kppaf_core.config import MAX_COORD_MM, MAX_EDGES, MAX_KEYPOINTS
 
 SCHEMA_VERSION = 1
 MIN_KEYPOINTS = 4
 _GRAPH_ERROR = "kppaf_graph"
 
 Vec3 = tuple[float, float, float]
+Coord = Annotated[float, Field(ge=-MAX_COORD_MM, le=MAX_COORD_MM, allow_inf_nan=False)]
+"""A coordinate in mm, bounded (``config.MAX_COORD_MM``): 1e300 mm is no object's keypoint."""
+Vec3mm = tuple[Coord, Coord, Coord]
 
 
 class KeypointSetError(ValueError):
@@ -82,7 +86,7 @@ class Keypoint(_Frozen):
     """One keypoint: a named point on the object surface."""
 
     name: str = Field(min_length=1)
-    xyz: Vec3 = Field(description="Position in the object frame, millimetres.")
+    xyz: Vec3mm = Field(description="Position in the object frame, millimetres.")
     face: int | None = Field(default=None, ge=0, description="Index of the mesh face the point lies on.")
     barycentric: Vec3 | None = Field(
         default=None, description="Barycentric coordinates of the point in `face` (non-negative, sum 1)."
@@ -109,7 +113,7 @@ class ContinuousSymmetry(_Frozen):
     """A continuous rotational symmetry, as in BOP's ``symmetries_continuous``."""
 
     axis: Vec3 = Field(description="Rotation axis in the object frame (need not be unit length, must not be 0).")
-    offset: Vec3 = Field(default=(0.0, 0.0, 0.0), description="A point on the axis, millimetres.")
+    offset: Vec3mm = Field(default=(0.0, 0.0, 0.0), description="A point on the axis, millimetres.")
 
     @field_validator("axis")
     @classmethod
@@ -139,8 +143,9 @@ class KeypointSet(_Frozen):
     schema_version: Literal[1] = SCHEMA_VERSION
     object: ObjectInfo
     mesh: MeshRef
-    keypoints: list[Keypoint] = Field(min_length=MIN_KEYPOINTS)
-    edges: list[tuple[StrictInt, StrictInt]] = Field(description="PAF edges as pairs of 0-based keypoint indices.")
+    keypoints: list[Keypoint] = Field(min_length=MIN_KEYPOINTS, max_length=MAX_KEYPOINTS)
+    edges: list[tuple[StrictInt, StrictInt]] = Field(max_length=MAX_EDGES,
+                                                     description="PAF edges as pairs of 0-based keypoint indices.")
     symmetries_discrete: list[list[float]] = Field(
         default_factory=list, description="Discrete symmetries: 4x4 matrices, row-major, 16 numbers, mm."
     )

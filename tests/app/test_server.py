@@ -244,7 +244,8 @@ def test_one_editor_per_file_and_no_silent_port_change(tmp_path):
     out = tmp_path / "can.json"
     first = start(CAN, keypoints=out, port=0)
     try:
-        with pytest.raises(OSError, match=rf"can.json is being edited by another kppaf author \(process {os.getpid()}\)"):
+        busy = rf"can.json is being edited by another kppaf author \(process {os.getpid()}\)"
+        with pytest.raises(OSError, match=busy):
             start(CAN, keypoints=out, port=0)
         with pytest.raises(OSError, match=rf"port {first.port} on 127.0.0.1 is in use"):
             start(CAN, keypoints=tmp_path / "other.json", port=first.port)

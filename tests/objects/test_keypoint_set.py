@@ -252,3 +252,35 @@ def test_an_edge_holding_a_boolean_is_named_as_the_problem(edge, problem):
     data["edges"][0] = edge
     ks, problems = kps.validate_data(data)
     assert ks is None and problem in problems, problems
+
+
+def test_limits_one_number_each_for_keypoints_edges_and_coordinates():
+    """fps -k 100000 reached 19.7 GB before a traceback, 1e300 mm coordinates were accepted and exported:
+    counts and coordinates beyond the project's limits are refused, naming the field."""
+    from kppaf_core.config import MAX_COORD_MM, MAX_KEYPOINTS, ModelConfig
+
+    data = cube_corners_set()
+    data["keypoints"][3]["xyz"] = [1e300, 0.0, 0.0]
+    ks, problems = kps.validate_data(data)
+    assert ks is None and any(p.startswith("keypoints[3].xyz[0]:") and "less than or equal" in p for p in problems)
+    data = cube_corners_set()
+    data["keypoints"][0]["xyz"] = [MAX_COORD_MM, 0.0, 0.0]  # at the limit: not refused for its size
+    assert not any(p.startswith("keypoints[0].xyz") for p in kps.validate_data(data)[1])
+    data = cube_corners_set()
+    data["keypoints"] = data["keypoints"] * (MAX_KEYPOINTS // 8 + 1)
+    _, problems = kps.validate_data(data)
+    assert any(p.startswith("keypoints:") and f"at most {MAX_KEYPOINTS}" in p for p in problems), problems
+    with pytest.raises(ValueError, match=f"model.num_keypoints {MAX_KEYPOINTS + 1}"):
+        ModelConfig(num_keypoints=MAX_KEYPOINTS + 1)
+    with pytest.raises(ValueError, match="data.input_hw"):
+        from kppaf_core.config import DataConfig
+
+        DataConfig(input_hw=(100_000, 320))
+
+
+def test_fps_refuses_keypoint_counts_over_the_limit():
+    from kppaf_core.objects.fps import fps_keypoint_set
+    from kppaf_core.objects.mesh import load_mesh
+
+    with pytest.raises(ValueError, match=r"k should be in \[4, 1024\]"):
+        fps_keypoint_set(load_mesh(REPO / "keypoint_sets" / "meshes" / "box" / "box.obj"), 100_000)
