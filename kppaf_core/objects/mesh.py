@@ -57,15 +57,31 @@ class LoadedMesh:
 
 
 def _check_obj_textures(path: Path) -> None:
-    """trimesh drops a texture it cannot find without a word; a user needs to know."""
+    """trimesh drops a texture it cannot find without a word; a user needs to know. Material libraries and
+    textures must lie in the mesh's folder (or below it): an OBJ naming ``../../etc/passwd`` is refused, and
+    a texture must be an image."""
+    from PIL import Image, UnidentifiedImageError
+
+    folder = path.parent.resolve()
     text = path.read_text(errors="replace")
     for mtl_name in re.findall(r"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
         mtl = path.parent / mtl_name
+        if not mtl.resolve().is_relative_to(folder):
+            raise MeshError(path, f"material library {mtl_name!r} lies outside the mesh's folder {folder}")
         if not mtl.is_file():
             raise MeshError(path, f"material library {mtl_name!r} not found (looked for {mtl})")
         for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), flags=re.M):
-            if not (mtl.parent / tex).is_file():
-                raise MeshError(path, f"texture {tex!r} named in {mtl.name} not found (looked for {mtl.parent / tex})")
+            image = mtl.parent / tex
+            if not image.resolve().is_relative_to(folder):
+                raise MeshError(path, f"texture {tex!r} named in {mtl.name} lies outside the mesh's folder {folder}")
+            if not image.is_file():
+                raise MeshError(path, f"texture {tex!r} named in {mtl.name} not found (looked for {image})")
+            try:
+                with Image.open(image) as im:
+                    im.verify()
+            except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+                raise MeshError(path, f"texture {tex!r} named in {mtl.name} is not a readable image "
+                                      f"({type(err).__name__}: {err})") from None
 
 
 def load_mesh(path: Path | str, units: Units | Literal["auto"] = "auto", *,

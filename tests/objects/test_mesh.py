@@ -79,6 +79,34 @@ def test_missing_texture_is_an_error(tmp_path):
         load_mesh(obj)
 
 
+def test_a_texture_outside_the_mesh_folder_or_not_an_image_is_refused(tmp_path):
+    """fps and author accepted a texture path such as ../../etc/passwd, or a texture that is no image,
+    without a word."""
+    mesh_dir = tmp_path / "mesh"
+    mesh_dir.mkdir()
+    obj = mesh_dir / "tex.obj"
+    obj.write_text("mtllib tex.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    (tmp_path / "secret.png").write_bytes(b"not yours")
+    (mesh_dir / "tex.mtl").write_text("newmtl m\nmap_Kd ../secret.png\n")
+    with pytest.raises(MeshError, match=r"tex\.obj: texture '\.\./secret\.png' named in tex\.mtl lies outside"):
+        load_mesh(obj)
+    (mesh_dir / "notes.png").write_text("just text")
+    (mesh_dir / "tex.mtl").write_text("newmtl m\nmap_Kd notes.png\n")
+    with pytest.raises(MeshError, match=r"texture 'notes\.png' named in tex\.mtl is not a readable image"):
+        load_mesh(obj)
+    obj.write_text("mtllib ../../elsewhere.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(MeshError, match="material library '../../elsewhere.mtl' lies outside the mesh's folder"):
+        load_mesh(obj)
+    # A real image in a subfolder is fine.
+    from PIL import Image
+
+    (mesh_dir / "maps").mkdir()
+    Image.new("RGB", (4, 4), (200, 10, 10)).save(mesh_dir / "maps" / "t.png")
+    (mesh_dir / "tex.mtl").write_text("newmtl m\nmap_Kd maps/t.png\n")
+    obj.write_text("mtllib tex.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    assert len(load_mesh(obj).mesh.faces) == 1
+
+
 def test_sampling_is_on_surface_deterministic_and_area_weighted():
     mesh = trimesh.creation.box(extents=(100.0, 100.0, 10.0))
     pts, faces = sample_surface(mesh, 20_000, seed=3)
