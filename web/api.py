@@ -217,7 +217,8 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
     @app.exception_handler(Exception)
     async def server_error(request: Request, exc: Exception):
         _LOG.exception("%s %s failed", request.method, request.url.path)
-        return _error(500, f"internal error: {type(exc).__name__}: {exc}")
+        # The details (with the server's paths) go to the server's log, not to the page.
+        return _error(500, f"internal error ({type(exc).__name__}); the server's log has the details")
 
     # -- the page ------------------------------------------------------------------------------------------
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from kppaf_core.data.bop import DatasetError
 from kppaf_web import encode
 from kppaf_web.errors import Forbidden, NotFound
 
@@ -119,8 +120,13 @@ class Frames:
     def load_rgb(self, ref: FrameRef) -> "np.ndarray":
         """The frame's ``(H, W, 3) uint8`` RGB image, read only after the root check: every read of a frame's
         pixels (image, thumbnail, network maps, overlays) goes through here."""
-        self._rgb_path(ref)
-        return ref.frame.load_rgb()
+        path = self._rgb_path(ref)
+        try:
+            return ref.frame.load_rgb()
+        except (DatasetError, OSError) as err:
+            # The reason, without the server's paths: a page of another user should not learn them.
+            _LOG.warning("frame %s: %s", ref.id, err)
+            raise NotFound(f"frame {ref.id!r}: its image {path.name!r} is missing or not a readable image") from None
 
     def image(self, frame_id: str) -> tuple[Path | None, bytes | None, str]:
         """The frame's image: ``(file, None, media type)`` for PNG/JPEG files under the dataset root, else
@@ -160,8 +166,14 @@ class Frames:
                 raise NotFound(f"frame {ref.id!r} has no rgb/ or gray/ image and the dataset no camera.json")
             hw = (cam.height, cam.width)
         else:
-            with Image.open(self.checked(ref.frame.rgb_path)) as im:
-                hw = (im.height, im.width)
+            path = self.checked(ref.frame.rgb_path)
+            try:
+                with Image.open(path) as im:
+                    hw = (im.height, im.width)
+            except (OSError, ValueError) as err:  # PIL's UnidentifiedImageError is an OSError
+                _LOG.warning("frame %s: %s: %s", ref.id, path, err)
+                raise NotFound(f"frame {ref.id!r}: its image {path.name!r} is missing or not a readable "
+                               "image") from None
         with self._lock:
             self._hw[ref.id] = hw
         return hw

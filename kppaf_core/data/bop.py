@@ -514,6 +514,7 @@ class BopDataset:
         self.root = Path(root)
         self._models_info: dict[str, Mapping[int, ModelInfo]] = {}
         self._camera: list[Camera | None] = []  # empty until read
+        self._warned_no_gt: set[str] = set()  # splits whose missing scene_gt.json was reported
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: not a folder (expected a BOP dataset root)")
 
@@ -701,8 +702,11 @@ class BopDataset:
         cameras = _mapping(_load_json(cam_path), cam_path, None)
         gts = _mapping(_load_json(gt_path), gt_path, None) if gt_path.is_file() else None
         infos = _mapping(_load_json(info_path), info_path, None) if info_path.is_file() else None
-        if gts is None:
-            _LOG.info("%s: absent, frames of scene %d have no ground truth", gt_path, scene_id)
+        if gts is None and split not in self._warned_no_gt:
+            # Once per split: BOP's test sets without ground truth have many such scenes.
+            self._warned_no_gt.add(split)
+            _LOG.warning("%s: absent: the frames of scene %d (and of any other scene of split %r without one) "
+                         "have no ground truth", gt_path, scene_id, split)
         for path, table in ((gt_path, gts), (info_path, infos)):
             if table is not None:
                 for key in table:
@@ -720,6 +724,9 @@ class BopDataset:
                     continue
             cam = _mapping(cameras[key], cam_path, repr(key))
             K = _numbers(_require(cam, "cam_K", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_K").reshape(3, 3)
+            if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0):
+                raise _fail(cam_path, f"{key!r}.cam_K", f"not a pinhole camera matrix ({K.reshape(-1).tolist()}): "
+                            "fx and fy must be positive and the last row 0 0 1")
             scale = default_scale
             if "depth_scale" in cam:
                 scale = _number(cam["depth_scale"], cam_path, f"{key!r}.depth_scale")
@@ -774,6 +781,8 @@ class BopDataset:
             f = f"{key!r}[{gt_id}]"
             gt = _mapping(gt, gt_path, f)
             this_obj = _integer(_require(gt, "obj_id", gt_path, f), gt_path, f"{f}.obj_id")
+            if this_obj < 0:
+                raise _fail(gt_path, f"{f}.obj_id", f"expected a non-negative object id, got {this_obj}")
             if obj_id is not None and this_obj != obj_id:
                 continue
             R = _numbers(_require(gt, "cam_R_m2c", gt_path, f), 9, gt_path, f"{f}.cam_R_m2c").reshape(3, 3)

@@ -57,11 +57,13 @@ class EvalResult:
             entry["n"] = len(rows)
             entry[AR_COLUMN] = average_recall(entry)
             entry[DETECTION_COLUMN] = detection_rate(rows)
+            entry["n_vsd"] = sum(r.vsd is not None for r in rows)
             out[str(oid)] = entry
         if out:
             out["mean"] = {k: float(np.mean([v[k] for v in out.values()]))
                            for k in table_columns() + (DETECTION_COLUMN,)}
             out["mean"]["n"] = sum(v["n"] for k, v in out.items() if k != "mean")
+            out["mean"]["n_vsd"] = sum(v["n_vsd"] for k, v in out.items() if k != "mean")
         return out
 
     def summary(self) -> dict[str, float]:
@@ -225,9 +227,11 @@ def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool, v
         from tqdm import tqdm
 
         iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
+    no_depth = 0
     for frame in iterator:
         instances, time_s, width, timings = estimate(frame)
         depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
+        no_depth += int(vsd and depth is None)
         scores, rows = score_frame(frame, instances, models, time_s=time_s, depth_test_mm=depth, min_visib=min_visib)
         result.scores.extend(scores)
         result.estimates.extend(rows)
@@ -235,6 +239,9 @@ def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool, v
             result.image_widths.append(width)
         if timings is not None:
             result.timings_ms.append(timings)
+    if no_depth:
+        _LOG.warning("%d of %d frames have no depth image: VSD is scored on the other frames' instances",
+                     no_depth, len(frames))
     return result
 
 
@@ -338,6 +345,10 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
             vals = " | ".join("-" if not math.isfinite(first[key].get(c, float("nan"))) else f"{first[key][c]:.3f}"
                               for c in bop)
             lines.append(f"| {label} | {vals} |")
+        total = first.get("mean", {})
+        if "n_vsd" in total and 0 < total["n_vsd"] < total["n"]:
+            lines += ["", f"VSD (and AR) over the {total['n_vsd']} of {total['n']} instances whose frames have a "
+                          "depth image."]
     return "\n".join(lines) + "\n"
 
 

@@ -157,10 +157,12 @@ def _vsd_errors(scores: Sequence[InstanceScore], model: ObjectModel) -> np.ndarr
 
 
 def _vsd_recall(errors: np.ndarray, model: ObjectModel, image_width: int) -> float:
-    # Not scored for some instance (no depth, no renderable model): no AR_VSD rather than a wrong one.
-    if errors.size == 0 or np.isnan(errors).all(axis=1).any():
+    # Over the instances VSD was scored for (their frames have depth); none: no AR_VSD rather than a wrong
+    # one. The table's ``n_vsd`` says how many that was.
+    scored = errors[~np.isnan(errors).all(axis=1)] if errors.size else errors
+    if scored.size == 0:
         return math.nan
-    return V.bop_recall_vsd(errors)
+    return V.bop_recall_vsd(scored)
 
 
 # --------------------------------------------------------------------------------------------------------

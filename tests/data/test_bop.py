@@ -573,3 +573,34 @@ def test_results_csv_header_is_checked(tmp_path: Path) -> None:
     path.write_text("scene,image,obj,score,R,t,time\n")
     with pytest.raises(DatasetError, match="line 1: expected the header"):
         read_results_csv(path)
+
+
+def test_a_missing_scene_gt_is_warned_about_once_per_split(fresh: TinyBop, caplog) -> None:
+    import logging
+
+    (fresh.scene_dir("test", 1) / "scene_gt.json").unlink()
+    (fresh.scene_dir("test", 2) / "scene_gt.json").unlink()
+    with caplog.at_level(logging.WARNING, logger="kppaf_core.data.bop"):
+        frames = list(BopDataset(fresh.root).frames("test"))
+    assert frames and all(f.instances == () for f in frames)
+    warnings = [r.getMessage() for r in caplog.records if "scene_gt.json: absent" in r.getMessage()]
+    assert len(warnings) == 1 and "no ground truth" in warnings[0]
+
+
+def test_a_zero_camera_matrix_and_a_negative_object_id_are_named_with_their_file(fresh: TinyBop) -> None:
+    cam_path = fresh.scene_dir("test", 1) / "scene_camera.json"
+    original = cam_path.read_text()
+    cams = json.loads(original)
+    key = next(iter(cams))
+    cams[key]["cam_K"] = [0.0] * 9
+    cam_path.write_text(json.dumps(cams))
+    with pytest.raises(DatasetError, match=rf"000001/scene_camera.json: '{key}'.cam_K: not a pinhole camera matrix"):
+        list(BopDataset(fresh.root).frames("test"))
+    cam_path.write_text(original)
+    gt_path = fresh.scene_dir("test", 2) / "scene_gt.json"
+    gts = json.loads(gt_path.read_text())
+    key = next(iter(gts))
+    gts[key][0]["obj_id"] = -5
+    gt_path.write_text(json.dumps(gts))
+    with pytest.raises(DatasetError, match=rf"000002/scene_gt.json: '{key}'\[0\].obj_id: expected a non-negative"):
+        list(BopDataset(fresh.root).frames("test"))

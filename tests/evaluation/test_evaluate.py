@@ -191,6 +191,16 @@ def test_vsd_and_bop_ar_from_rendered_depth(tiny):
     result = EvalResult(scores=perfect + far, models=models, image_widths=[640])
     t = result.table()["1"]
     assert t["VSD"] == pytest.approx(0.5) and t["AR"] == pytest.approx(np.mean([t["VSD"], t["MSSD"], t["MSPD"]]))
+    # A frame without depth (here: no depth given) no longer removes VSD and AR for the whole object: VSD is
+    # the recall over the instances that have it, and the table says how many that was.
+    no_depth, _ = score_frame(frame_one, [as_estimate(gt)], models)
+    assert no_depth[0].vsd is None
+    mixed = EvalResult(scores=perfect + far + no_depth, models=models, image_widths=[640]).table()
+    assert mixed["1"]["VSD"] == pytest.approx(0.5) and mixed["1"]["n_vsd"] == 2 and mixed["1"]["n"] == 3
+    assert np.isfinite(mixed["1"]["AR"])
+    assert "VSD (and AR) over the 2 of 3 instances whose frames have a depth image" in format_table({"paf": mixed})
+    none = EvalResult(scores=no_depth, models=models, image_widths=[640]).table()["1"]
+    assert np.isnan(none["VSD"]) and none["n_vsd"] == 0
 
 
 def test_vsd_compares_distances_from_the_optical_centre_as_bop(tiny):

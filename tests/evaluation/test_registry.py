@@ -61,8 +61,8 @@ def test_table_values_are_the_metric_functions(tmp_path):
     """The table's keys and values as they were before the registry: the same functions on the same errors."""
     res = result(with_vsd=False)
     table = res.table()
-    assert list(table["1"]) == ["ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "n", "AR", "det"]
-    assert list(table["mean"]) == ["ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "AR", "det", "n"]
+    assert list(table["1"]) == ["ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "n", "AR", "det", "n_vsd"]
+    assert list(table["mean"]) == ["ADD", "ADD-S", "2D", "MSSD", "MSPD", "VSD", "AR", "det", "n", "n_vsd"]
     for oid, sym, diameter in ((1, False, 100.0), (2, True, 80.0)):
         rows = [s for s in res.scores if s.obj_id == oid]
         t = table[str(oid)]

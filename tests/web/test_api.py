@@ -527,6 +527,23 @@ def test_only_files_under_the_dataset_root_are_served(tmp_path):
         assert c.get("/api/frames/test-000001-000010/heatmap", params={"obj_id": 1}).status_code == 200
 
 
+def test_an_unreadable_image_is_a_404_naming_the_frame_not_a_500_with_paths(tmp_path):
+    from dataset_factory import write_tiny_bop
+
+    tiny = write_tiny_bop(tmp_path / "bop")
+    rgb = tiny.scene_dir("test", 1) / "rgb"
+    (rgb / "000001.png").write_text("not an image")
+    app = create_app(tiny.root, splits=["test"], checkpoints=[BOX_CHECKPOINT], precompute=False)
+    with ServerThread(app) as srv, httpx.Client(base_url=srv.url, timeout=60) as c:
+        for what in ("thumbnail", "overlay"):
+            r = c.get(f"/api/frames/test-000001-000001/{what}")
+            assert r.status_code == 404, (what, r.status_code, r.text)
+            message = r.json()["message"]
+            assert "test-000001-000001" in message and "not a readable image" in message
+            assert str(tmp_path) not in r.text
+        assert c.get("/api/frames/test-000001-000010/thumbnail").status_code == 200
+
+
 def test_test_split_is_limited_to_the_bop19_targets(tmp_path):
     from dataset_factory import write_tiny_bop
 
