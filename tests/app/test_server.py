@@ -247,6 +247,11 @@ def test_one_editor_per_file_and_no_silent_port_change(tmp_path):
         busy = rf"can.json is being edited by another kppaf author \(process {os.getpid()}\)"
         with pytest.raises(OSError, match=busy):
             start(CAN, keypoints=out, port=0)
+        second = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "author", str(CAN), "--port", "0",
+                                 "--keypoints", str(out)], capture_output=True, text=True, timeout=120,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert second.returncode == 2 and f"(process {os.getpid()})" in second.stderr, second.stderr
+        assert "Traceback" not in second.stderr
         with pytest.raises(OSError, match=rf"port {first.port} on 127.0.0.1 is in use"):
             start(CAN, keypoints=tmp_path / "other.json", port=first.port)
         second = start(CAN, keypoints=tmp_path / "other.json", port=0)  # another file, any free port
