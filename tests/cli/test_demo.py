@@ -30,7 +30,7 @@ def test_demo_no_serve_reports_its_table(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     assert "| object | ADD | ADD-S | 2D | detected % | n |" in result.stdout
     for name in ("demo_box", "demo_can", "demo_bowl"):
-        assert re.search(rf"\| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| \d+ \|", result.stdout), result.stdout
+        assert re.search(rf"\| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| \d+ \|", result.stdout), result.stdout
     overlays = list((out / "overlays").glob("*.png"))
     assert overlays and (out / "index.html").is_file() and (out / "results.md").is_file()
     # A second run reuses the test set it built.
