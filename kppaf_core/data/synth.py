@@ -655,8 +655,6 @@ def _draw_table_scene(rng: np.random.Generator, cfg: SynthConfig, targets: Seque
 
 def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target], pool: Sequence[_Distractor],
                 background_files: Sequence[Path], kit: _TableKit | None = None) -> _FrameData:
-    import cv2
-
     from kppaf_core.data import render
 
     rng = np.random.default_rng([seed, i])
@@ -668,15 +666,10 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
         background = _background(rng, cfg, background_files)
         for attempt in range(4):
             result, placed, n_dis = _draw_table_scene(rng, cfg, targets, kit, background)
-            n_t = len(placed)
-            masks = np.asarray(result.masks[:n_t], dtype=bool)
-            masks_visib = np.asarray(result.masks_visib[:n_t], dtype=bool)
-            px_all = masks.reshape(n_t, -1).sum(axis=1)
-            px_vis = masks_visib.reshape(n_t, -1).sum(axis=1)
-            fract = np.where(px_all > 0, px_vis / np.maximum(px_all, 1), 0.0)
-            if fract.max() >= cfg.min_visib_fract:
+            vis = _Visibility.of(result, len(placed))
+            if vis.fract.max() >= cfg.min_visib_fract:
                 break
-        return _finish_frame(rng, cfg, i, targets, result, placed, n_dis, masks, masks_visib, px_all, px_vis, fract)
+        return _finish_frame(rng, cfg, i, targets, result, placed, n_dis, vis)
     chosen, _ = _choose_objects(rng, cfg, len(targets))
     background = _background(rng, cfg, background_files)
     light = _light(rng, cfg)
@@ -692,27 +685,41 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
         items = [(targets[p.index].model, p.R, p.t) for p in placed]
         items += [(pool[d.index].model, d.R, d.t) for d in distractors]
         result = render.render(items, K, (h, w), light=light, background=background)
-        n_t = len(placed)
-        masks = np.asarray(result.masks[:n_t], dtype=bool)
-        masks_visib = np.asarray(result.masks_visib[:n_t], dtype=bool)
-        px_all = masks.reshape(n_t, -1).sum(axis=1)
-        px_vis = masks_visib.reshape(n_t, -1).sum(axis=1)
-        fract = np.where(px_all > 0, px_vis / np.maximum(px_all, 1), 0.0)
-        if fract.max() >= cfg.min_visib_fract or attempt == attempts - 1:
+        vis = _Visibility.of(result, len(placed))
+        if vis.fract.max() >= cfg.min_visib_fract or attempt == attempts - 1:
             break
         _LOG.debug("frame %d: no target is %.2f visible, drawing its scene again", i, cfg.min_visib_fract)
     else:  # every try failed to place a target: cannot happen with a sane config
         raise SynthError(f"frame {i}: could not place any target in the image; check distance_mm and image_hw")
-    return _finish_frame(rng, cfg, i, targets, result, placed, len(distractors), masks, masks_visib, px_all,
-                         px_vis, fract)
+    return _finish_frame(rng, cfg, i, targets, result, placed, len(distractors), vis)
+
+
+@dataclass(frozen=True, eq=False)
+class _Visibility:
+    """The targets' masks (the first ``n`` items rendered) and how much of each is visible."""
+
+    masks: np.ndarray  # (n, H, W) bool
+    masks_visib: np.ndarray  # (n, H, W) bool
+    px_all: np.ndarray  # (n,)
+    px_vis: np.ndarray  # (n,)
+    fract: np.ndarray  # (n,) visible fraction, 0 for a target with no pixel in the image
+
+    @classmethod
+    def of(cls, result: Any, n: int) -> "_Visibility":
+        masks = np.asarray(result.masks[:n], dtype=bool)
+        masks_visib = np.asarray(result.masks_visib[:n], dtype=bool)
+        px_all = masks.reshape(n, -1).sum(axis=1)
+        px_vis = masks_visib.reshape(n, -1).sum(axis=1)
+        fract = np.where(px_all > 0, px_vis / np.maximum(px_all, 1), 0.0)
+        return cls(masks, masks_visib, px_all, px_vis, fract)
 
 
 def _finish_frame(rng: np.random.Generator, cfg: SynthConfig, i: int, targets: Sequence[_Target], result: Any,
-                  placed: Sequence[_Placed], n_dis: int, masks: np.ndarray, masks_visib: np.ndarray,
-                  px_all: np.ndarray, px_vis: np.ndarray, fract: np.ndarray) -> _FrameData:
+                  placed: Sequence[_Placed], n_dis: int, vis: _Visibility) -> _FrameData:
     """Colour the distractors, apply the camera's blur, noise and effects, and annotate the targets."""
     import cv2
 
+    masks, masks_visib, px_all, px_vis, fract = vis.masks, vis.masks_visib, vis.px_all, vis.px_vis, vis.fract
     n_t = len(placed)
     rgb = _colour_distractors(rng, cfg, np.asarray(result.rgb), np.asarray(result.instance_ids), n_t, n_dis)
     rgb = rgb.astype(np.float32)
