@@ -30,6 +30,15 @@ def _remove_stale_tmps(path: Path) -> None:
             pass
 
 
+def file_mode(path: Path | str) -> int:
+    """The permission bits a replacement of ``path`` should get: those of the file it replaces, else what a
+    plain ``open`` would give (0o666 with the umask applied), never a temporary file's owner-only 0o600."""
+    try:
+        return Path(path).stat().st_mode & 0o7777
+    except FileNotFoundError:
+        return 0o666 & ~_UMASK
+
+
 @contextmanager
 def atomic_open(path: Path | str, mode: str = "w", **kwargs) -> Iterator[IO]:
     """``with atomic_open(path, "wb") as f: ...``: ``path`` appears, complete, only when the block ends.
@@ -49,11 +58,7 @@ def atomic_open(path: Path | str, mode: str = "w", **kwargs) -> Iterator[IO]:
     _remove_stale_tmps(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        try:
-            mode_bits = path.stat().st_mode & 0o7777
-        except FileNotFoundError:
-            mode_bits = 0o666 & ~_UMASK
-        os.chmod(tmp, mode_bits)
+        os.chmod(tmp, file_mode(path))
         with os.fdopen(fd, mode, **kwargs) as f:
             yield f
             f.flush()

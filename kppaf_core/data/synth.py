@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from kppaf_core.atomic import atomic_open, atomic_write_text
+from kppaf_core.atomic import atomic_open, atomic_write_text, file_mode
 from kppaf_core.config import SynthConfig
 from kppaf_core.data.bop import mask_bbox
 from kppaf_core.geometry import project_cam
@@ -130,13 +130,16 @@ def _load_targets(keypoint_files: Sequence[Path]) -> list[_Target]:
         raise SynthError(f"keypoint_files: expected a non-empty list of keypoint-set files, got {keypoint_files!r}")
     targets: list[_Target] = []
     seen: dict[int, Path] = {}
-    for kf in keypoint_files:
-        kf = Path(kf)
-        ks = kps.load(kf)
+    sets = [(Path(kf), kps.load(kf)) for kf in keypoint_files]
+    given = {ks.object.obj_id for _, ks in sets if ks.object.obj_id is not None}
+    free = (i for i in range(1, len(sets) + len(given) + 1) if i not in given)
+    for kf, ks in sets:
         obj_id = ks.object.obj_id
         if obj_id is None:
-            raise SynthError(f"{kf}: object.obj_id is missing; a BOP dataset needs an obj_id for every object "
-                             "(set it in the keypoint set)")
+            # A set straight from `kppaf fps` has no id: number it, in the order given, with the first free id.
+            obj_id = next(free)
+            _LOG.warning("%s: no object.obj_id: obj_id %d in this dataset (set one with kppaf fps --obj-id N or "
+                         "the authoring app's BOP object id; train with --obj-id %d)", kf, obj_id, obj_id)
         if obj_id in seen:
             raise SynthError(f"{kf}: object.obj_id {obj_id} is also the obj_id of {seen[obj_id]}; "
                              "obj_ids must be unique")
@@ -839,6 +842,7 @@ class _Scene:
             for name in names:
                 fd, tmp = tempfile.mkstemp(prefix=f".{name}.json.", suffix=".tmp", dir=self.dir)
                 temps.append((tmp, self.dir / f"{name}.json"))
+                os.chmod(tmp, file_mode(self.dir / f"{name}.json"))  # not mkstemp's owner-only 0600
                 with os.fdopen(fd, "w", encoding="utf-8") as f:
                     f.write(_json_by_id(self.tables[name]))
                     f.flush()

@@ -258,16 +258,24 @@ def test_edited_keypoints_resume_but_other_symmetries_do_not(tmp_path: Path) -> 
         synthesize([ks_path], out, frames=3, cfg=cfg)
 
 
-def test_obj_id_missing_or_duplicated(tmp_path: Path) -> None:
+def test_obj_id_missing_or_duplicated(tmp_path: Path, caplog) -> None:
+    import logging
+
+    # A set straight from `kppaf fps` has no obj_id: it gets the first id no other set uses, with a warning
+    # that names the flag (synth refused it, naming a flag that does not exist).
     no_id = _copy_keypoint_set(DEMO[0], tmp_path / "no_id.json", obj_id=None)
-    with pytest.raises(SynthError, match=r"no_id\.json: object\.obj_id is missing"):
-        synthesize([DEMO[1], no_id], tmp_path / "a", frames=1, cfg=CFG)
+    with caplog.at_level(logging.WARNING, logger="kppaf_core.data.synth"):
+        summary = synthesize([DEMO[1], no_id], tmp_path / "a", frames=1, cfg=CFG)
+    assert set(summary.instances_per_obj) == {1, 2}  # the can keeps its 2, the set without an id gets 1
+    assert (tmp_path / "a" / "models" / "obj_000001.ply").is_file()
+    assert any("no_id.json: no object.obj_id: obj_id 1" in r.getMessage() and "--obj-id" in r.getMessage()
+               for r in caplog.records)
     twin = _copy_keypoint_set(DEMO[1], tmp_path / "twin.json", obj_id=1)
     with pytest.raises(SynthError, match=r"twin\.json: object\.obj_id 1 is also the obj_id of .*box\.json"):
         synthesize([DEMO[0], twin], tmp_path / "b", frames=1, cfg=CFG)
     with pytest.raises(SynthError, match="non-empty list"):
         synthesize([], tmp_path / "c", frames=1, cfg=CFG)
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert not (tmp_path / "b").exists()
 
 
 def test_backgrounds_from_a_folder(tmp_path: Path) -> None:
@@ -363,3 +371,15 @@ def test_datasets_begun_before_the_realism_fields_still_resume(dataset: tuple[Pa
     # A real difference is still refused.
     with pytest.raises(SynthError, match="config.scene"):
         synthesize(DEMO, copy, frames=FRAMES, seed=0, cfg=dataclasses.replace(CFG, scene="table"))
+
+
+def test_scene_json_files_get_the_permissions_of_a_plain_open(dataset: tuple[Path, object]) -> None:
+    """synth wrote scene_gt.json & co. with mkstemp's 0600: other users of a shared dataset could not read them."""
+    import os
+
+    root, _ = dataset
+    umask = os.umask(0)
+    os.umask(umask)
+    for name in ("scene_gt", "scene_gt_info", "scene_camera"):
+        for path in root.glob(f"*/*/{name}.json"):
+            assert path.stat().st_mode & 0o777 == 0o666 & ~umask, path
