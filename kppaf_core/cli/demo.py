@@ -90,7 +90,8 @@ def run_demo(out_dir: Path, *, frames: int = DEMO_TEST_FRAMES, overlays: int = 8
                                      stride=predictor.decode_cfg.peaks.stride,
                                      ground_truth=[g for g in frame.instances if g.obj_id == obj.obj_id],
                                      vertices_mm=vertices)
-            p = overlay_dir / f"{name}_{frame.scene_id:06d}_{frame.im_id:06d}.png"
+            # The split is in the name: train and test frames share scene and image ids.
+            p = overlay_dir / f"{name}_{frame.split}_{frame.scene_id:06d}_{frame.im_id:06d}.png"
             cv2.imwrite(str(p), img[:, :, ::-1])
             written.append(p)
     return {"table": table, "names": names, "overlays": written, "dataset": dataset_dir, "left_out": left_out}

@@ -30,7 +30,8 @@ def bop_models_info(ks: kps.KeypointSet, vertices_mm: np.ndarray, *, obj_id: int
     """
     obj_id = obj_id if obj_id is not None else ks.object.obj_id
     if obj_id is None:
-        raise ValueError("the BOP entry needs an obj_id: set object.obj_id in the keypoint set or pass obj_id")
+        raise ValueError("the BOP entry needs an object id: set object.obj_id in the keypoint set (kppaf fps "
+                         "--obj-id N, or the authoring app's BOP object id) or give one (kppaf export --obj-id N)")
     entry: dict[str, Any] = bounds_info(vertices_mm)
     if ks.symmetries_discrete:
         entry["symmetries_discrete"] = [list(map(float, s)) for s in ks.symmetries_discrete]

@@ -33,6 +33,10 @@ def test_demo_no_serve_reports_its_table(tmp_path):
         assert re.search(rf"\| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| \d+ \|", result.stdout), result.stdout
     overlays = list((out / "overlays").glob("*.png"))
     assert overlays and (out / "index.html").is_file() and (out / "results.md").is_file()
+    # Every overlay it says it wrote is a file of its own (train and test frames share ids: the names
+    # carry the split; they overwrote each other before).
+    said = int(re.search(r"wrote (\d+) overlay images", result.stdout).group(1))
+    assert said == len(overlays) and any("_test_" in p.name for p in overlays)
     # A second run reuses the test set it built.
     again = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "demo", "--no-serve", "--out", str(out),
                             "--frames", "6"], capture_output=True, text=True, env=ENV, timeout=900)

@@ -57,7 +57,7 @@ def test_bop_entry_matches_models_info_spec(cube):
     np.testing.assert_allclose(discrete_from_bop(entry["symmetries_discrete"]), ks.discrete_symmetries())
     assert len(continuous_from_bop(entry["symmetries_continuous"])) == 1
     no_id = ks.replace(object={"name": "cube"})
-    with pytest.raises(ValueError, match="obj_id"):
+    with pytest.raises(ValueError, match=r"object\.obj_id .*kppaf export --obj-id N"):
         export(no_id, "bop", vertices_mm=vertices)
     assert "7" in json.loads(export(no_id, "bop", vertices_mm=vertices, obj_id=7)["models_info.json"])
 
