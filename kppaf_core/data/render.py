@@ -562,8 +562,11 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
         lambert = np.maximum(0.0, n @ to_light).astype(np.float32)  # (M,)
         lit = np.ones(len(tri), dtype=np.float32)
         if shadows:
-            pts_cam = hits.pts_obj[win] @ R.T + t
-            lit[_in_shadow(shadow_items, pts_cam, n @ R.T, to_light_cam)] = 0.0
+            # Only faces turned to the light can be shadowed: the others get the ambient term whatever
+            # lies between them and the light (and no highlight), so no ray is cast for them.
+            facing = np.flatnonzero(lambert > 0)
+            pts_cam = hits.pts_obj[win][facing] @ R.T + t
+            lit[facing[_in_shadow(shadow_items, pts_cam, n[facing] @ R.T, to_light_cam)]] = 0.0
         colour = albedo * (light.ambient + light.diffuse * lit * lambert)[:, None]
         if light.specular > 0:
             view = -ray / np.linalg.norm(ray, axis=1, keepdims=True)
