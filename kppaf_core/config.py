@@ -624,7 +624,8 @@ class SynthConfig:
     """Mesh files (e.g. other objects of the dataset) used as distractors besides the primitive shapes,
     rendered untextured and coloured like them; never annotated."""
     shadows: bool = False
-    """Ray-traced shadows of the light (the objects cast them, the table and floor receive them)."""
+    """Ray-traced shadows of the light (the objects cast them; in table scenes the table and floor receive
+    them too), in either scene."""
     specular: tuple[float, float] = _num((0.0, 0.0), 0.0, None, pair=True)
     """Range of the weight of the Blinn-Phong highlight (its exponent is drawn log-uniformly in 4-200)."""
     white_balance: float = _num(0.0, 0.0, 0.5)

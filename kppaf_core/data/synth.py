@@ -509,8 +509,12 @@ def _light(rng: np.random.Generator, cfg: SynthConfig) -> Any:
         if n > 1e-6 and d[2] / n >= np.cos(np.radians(70)):
             break
     tint = 1.0 - rng.uniform(0, cfg.light_tint, 3)
-    return render.Light(direction_cam=tuple(float(x) for x in d / n), ambient=float(rng.uniform(*cfg.ambient)),
-                        diffuse=float(rng.uniform(*cfg.diffuse)), colour=tuple(float(c) for c in tint / tint.max()))
+    light = render.Light(direction_cam=tuple(float(x) for x in d / n), ambient=float(rng.uniform(*cfg.ambient)),
+                         diffuse=float(rng.uniform(*cfg.diffuse)), colour=tuple(float(c) for c in tint / tint.max()))
+    if cfg.specular[1] > 0:  # drawn last and only when asked for: the default frames stay what they were
+        light = dataclasses.replace(light, specular=float(rng.uniform(*cfg.specular)),
+                                    shininess=float(np.exp(rng.uniform(np.log(4.0), np.log(200.0)))))
+    return light
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -687,7 +691,7 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
         distractors = _place_distractors(rng, cfg, pool, placed, n_dis)
         items = [(targets[p.index].model, p.R, p.t) for p in placed]
         items += [(pool[d.index].model, d.R, d.t) for d in distractors]
-        result = render.render(items, K, (h, w), light=light, background=background)
+        result = render.render(items, K, (h, w), light=light, background=background, shadows=cfg.shadows)
         vis = _Visibility.of(result, len(placed))
         if vis.fract.max() >= cfg.min_visib_fract or attempt == attempts - 1:
             break

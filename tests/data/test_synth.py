@@ -383,3 +383,23 @@ def test_scene_json_files_get_the_permissions_of_a_plain_open(dataset: tuple[Pat
     for name in ("scene_gt", "scene_gt_info", "scene_camera"):
         for path in root.glob(f"*/*/{name}.json"):
             assert path.stat().st_mode & 0o777 == 0o666 & ~umask, path
+
+
+def test_shadows_and_highlights_apply_to_floating_scenes_too(tmp_path: Path) -> None:
+    """--render.shadows and --render.specular were read by table scenes only: floating frames ignored them."""
+    import dataclasses
+
+    from kppaf_core.data.synth import _distractor_pool, _draw_frame, _load_targets
+
+    targets, pool = _load_targets(DEMO), _distractor_pool()
+    plain = [_draw_frame(i, 0, CFG, targets, pool, []) for i in range(4)]
+    shadowed = [_draw_frame(i, 0, dataclasses.replace(CFG, shadows=True), targets, pool, []) for i in range(4)]
+    assert any(not np.array_equal(a.rgb, b.rgb) for a, b in zip(plain, shadowed))
+    for a, b in zip(plain, shadowed):  # the same scenes: only the shading differs
+        assert a.gt == b.gt and np.array_equal(a.masks_visib, b.masks_visib)
+    # The floating scenes' light gets a highlight in the range asked for (none by default).
+    from kppaf_core.data.synth import _light
+
+    shiny = _light(np.random.default_rng(0), dataclasses.replace(CFG, specular=(0.5, 0.9)))
+    assert 0.5 <= shiny.specular <= 0.9 and 4.0 <= shiny.shininess <= 200.0
+    assert _light(np.random.default_rng(0), CFG).specular == 0.0
