@@ -219,16 +219,13 @@ def _write_text_if_changed(path: Path, text: str) -> None:
 @dataclass(frozen=True, eq=False)
 class _Distractor:
     model: Any  # render.RenderModel, white
-    radius_mm: float  # bounding sphere about the origin
+    radius_mm: float  # bounding sphere about the bounding-box centre (the pool's: the origin)
 
 
 @functools.lru_cache(maxsize=1)
 def _distractor_pool() -> tuple[_Distractor, ...]:
     """Boxes, spheres, cylinders, capsules, cones and tori of 30-130 mm, white, centred on the origin."""
-    import trimesh
     from trimesh import creation
-
-    from kppaf_core.data import render
 
     rng = np.random.default_rng(20240613)  # the pool is part of the generator: fixed shapes
     meshes = []
@@ -242,13 +239,20 @@ def _distractor_pool() -> tuple[_Distractor, ...]:
     meshes.append(creation.cone(radius=30.0, height=70.0, sections=32))
     for major, minor in ((35.0, 10.0), (25.0, 12.0)):
         meshes.append(creation.torus(major_radius=major, minor_radius=minor, major_sections=40, minor_sections=16))
-    pool = []
-    for m in meshes:
-        m = trimesh.Trimesh(vertices=m.vertices - m.bounds.mean(axis=0), faces=m.faces, process=False)
-        m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.full((len(m.vertices), 4), 255, np.uint8))
-        pool.append(_Distractor(model=render.RenderModel.from_mesh(m),
-                                radius_mm=float(np.linalg.norm(m.vertices, axis=1).max())))
-    return tuple(pool)
+    centred = [m.vertices - m.bounds.mean(axis=0) for m in meshes]
+    return tuple(_white_distractor(v, m.faces, float(np.linalg.norm(v, axis=1).max()))
+                 for v, m in zip(centred, meshes))
+
+
+def _white_distractor(vertices_mm: np.ndarray, faces: np.ndarray, radius_mm: float) -> _Distractor:
+    """A distractor mesh rendered white (coloured in image space afterwards)."""
+    import trimesh
+
+    from kppaf_core.data import render
+
+    m = trimesh.Trimesh(vertices=np.asarray(vertices_mm), faces=np.asarray(faces), process=False)
+    m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.full((len(m.vertices), 4), 255, np.uint8))
+    return _Distractor(model=render.RenderModel.from_mesh(m), radius_mm=radius_mm)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -576,19 +580,13 @@ class _TableKit:
 
 
 def _load_distractor_meshes(files: Sequence[str]) -> list[_Distractor]:
-    import trimesh
-
-    from kppaf_core.data import render
     from kppaf_core.objects.mesh import load_mesh
 
     out = []
     for f in files:
-        mesh = load_mesh(Path(f), "auto", geometry_only=True).mesh  # MeshError names the file
-        m = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), process=False)
-        m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.full((len(m.vertices), 4), 255, np.uint8))
-        centre = (m.vertices.min(axis=0) + m.vertices.max(axis=0)) / 2
-        out.append(_Distractor(model=render.RenderModel.from_mesh(m),
-                               radius_mm=float(np.linalg.norm(m.vertices - centre, axis=1).max())))
+        v = load_mesh(Path(f), "auto", geometry_only=True).mesh  # MeshError names the file
+        centre = (v.vertices.min(axis=0) + v.vertices.max(axis=0)) / 2
+        out.append(_white_distractor(v.vertices, v.faces, float(np.linalg.norm(v.vertices - centre, axis=1).max())))
     return out
 
 
