@@ -556,10 +556,12 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
         albedo = model.albedo(tri, hits.pts_obj[win])  # (M, 3)
         n = model.face_normals[tri]  # (M, 3)
         ray = hits.dirs_obj[win]
-        # Two-sided: turn each normal towards the camera, i.e. against the ray.
-        n = n * np.where(np.einsum("ij,ij->i", n, ray) > 0, -1.0, 1.0)[:, None]
+        # Two-sided: turn each normal towards the camera, i.e. against the ray. (Lambert's term is computed
+        # in this order so that unshadowed, highlight-free frames keep their exact pixel values.)
+        facing = np.where(np.einsum("ij,ij->i", n, ray) > 0, -1.0, 1.0)
         to_light = R.T @ to_light_cam
-        lambert = np.maximum(0.0, n @ to_light).astype(np.float32)  # (M,)
+        lambert = np.maximum(0.0, -(n @ -to_light) * facing).astype(np.float32)  # (M,)
+        n = n * facing[:, None]
         lit = np.ones(len(tri), dtype=np.float32)
         if shadows:
             # Only faces turned to the light can be shadowed: the others get the ambient term whatever
@@ -567,14 +569,14 @@ def render(items: Sequence[tuple[RenderModel, np.ndarray, np.ndarray]], K: np.nd
             facing = np.flatnonzero(lambert > 0)
             pts_cam = hits.pts_obj[win][facing] @ R.T + t
             lit[facing[_in_shadow(shadow_items, pts_cam, n[facing] @ R.T, to_light_cam)]] = 0.0
-        colour = albedo * (light.ambient + light.diffuse * lit * lambert)[:, None]
+        shade = light.ambient + light.diffuse * (lambert * lit if shadows else lambert)
+        colour = albedo * light_rgb * shade[:, None]
         if light.specular > 0:
             view = -ray / np.linalg.norm(ray, axis=1, keepdims=True)
             half = view + to_light
             half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
             blinn = np.maximum(0.0, np.einsum("ij,ij->i", n, half)) ** light.shininess
-            colour = colour + (light.specular * lit * (lambert > 0) * blinn).astype(np.float32)[:, None]
-        colour = colour * light_rgb
+            colour = colour + (light.specular * lit * (lambert > 0) * blinn).astype(np.float32)[:, None] * light_rgb
         rgb[hits.pix[win]] = np.rint(np.clip(colour, 0.0, 1.0) * 255).astype(np.uint8)
 
     depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32).reshape(h, w)
