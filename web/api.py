@@ -278,9 +278,10 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
         return _json(insp.overlay(frame_id))
 
     @app.post("/api/frames/{frame_id}/decode", response_model=S.Prediction, responses=_ERRORS)
-    def decode(frame_id: FrameId, params: Annotated[S.DecodeParams, Body()]) -> Response:
-        """Grouping and PnP re-run on the frame's cached network output with the given settings."""
-        return _json(insp.decode(frame_id, params))
+    def decode(frame_id: FrameId, request: Annotated[S.DecodeRequest, Body()]) -> Response:
+        """Grouping and PnP re-run on the frame's cached network output with the given settings, per model
+        (``models[i]`` for ``Info.models[i]``; the others keep their stored settings)."""
+        return _json(insp.decode(frame_id, request))
 
     @app.get("/api/frames/{frame_id}/heatmap", response_class=Response, responses={**_PNG, **_ERRORS})
     def heatmap(frame_id: FrameId, obj_id: ObjId,

@@ -13,6 +13,7 @@ import numpy as np
 from kppaf_core.config import DECODE_KNOBS, knob_range, knob_values, with_knobs
 from kppaf_core.geometry import apply_affine, invert
 from kppaf_web import schemas as S
+from kppaf_web.errors import BadRequest
 from kppaf_web.map_cache import Maps
 
 
@@ -67,14 +68,28 @@ def _round(x: float, step: float) -> float:
     return round(x, max(0, 1 - math.floor(math.log10(step)))) if step > 0 else x
 
 
-def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, params: S.DecodeParams | None,
-                ) -> tuple[list, list[S.PeakList], dict[str, float]]:
+def model_params(nets: Sequence, params: Sequence[S.DecodeParams | None] = ()) -> list[S.DecodeParams]:
+    """The settings each network decodes with: ``params[i]`` for network ``i`` where given (a missing
+    ``mode``/``keep`` is the checkpoint's), else its checkpoint's own."""
+    if len(params) > len(nets):
+        raise BadRequest(f"decoder settings for {len(params)} models, but this session has {len(nets)}")
+    out = []
+    for i, net in enumerate(nets):
+        cfg = net.predictor.decode_cfg
+        p = params[i] if i < len(params) else None
+        out.append(params_of(cfg if p is None else apply_params(cfg, p)))
+    return out
+
+
+def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray,
+                params: Sequence[S.DecodeParams | None] = ()) -> tuple[list, list[S.PeakList], dict[str, float]]:
     """Grouping and PnP of every network on its maps of one frame.
 
     Args:
         nets: the session's networks (``web.networks.Net``), ``maps`` in the same order.
         K: ``(3, 3)`` the frame's intrinsics.
-        params: the debugger's settings; None: each checkpoint's own.
+        params: the debugger's settings per network, in ``nets`` order; a missing or None entry: that
+            checkpoint's own (the debugger edits one model's settings without touching the others').
     Returns:
         (``kppaf_core.inference.predict.PredictedInstance`` list, the peaks of every object in image pixels,
         timings in ms: the network's as cached, then peaks_grouping, pnp and total).
@@ -84,9 +99,12 @@ def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, params: S.D
 
     instances, peaks = [], []
     timings = {"preprocess": 0.0, "network": 0.0, "peaks_grouping": 0.0, "pnp": 0.0}
-    for net, m in zip(nets, maps):
+    if len(params) > len(nets):
+        raise BadRequest(f"decoder settings for {len(params)} models, but this session has {len(nets)}")
+    for i, (net, m) in enumerate(zip(nets, maps)):
         p = net.predictor
-        cfg = p.decode_cfg if params is None else apply_params(p.decode_cfg, params)
+        mine = params[i] if i < len(params) else None
+        cfg = p.decode_cfg if mine is None else apply_params(p.decode_cfg, mine)
         hm, pf = m.heatmaps, m.pafs
         found, t = decode(hm, pf, p.objects, K, A_in_img=m.A, input_hw=p.input_hw, cfg=cfg)
         instances.extend(found)

@@ -2,7 +2,7 @@
 
 Pure functions, arrays in and bytes out. The page decodes the map PNGs itself (``web/static/js/``), so the
 encodings below are part of the API: ``/heatmap`` is value x 255 grey, ``/paf`` is R = 128 + 127 vx,
-G = 128 + 127 vy, B = 255 |v|.
+G = 128 + 127 vy, B = the edge's index (the page colours arrows by edge; |v| follows from R and G).
 """
 
 from __future__ import annotations
@@ -55,7 +55,9 @@ def heatmap_png(heatmaps: np.ndarray, keypoint: int | None = None, *, obj_id: in
 
 def paf_png(pafs: np.ndarray, edge: int | None = None, *, obj_id: int) -> bytes:
     """One edge's PAF, or per cell the edge vector of largest magnitude: an RGB PNG with
-    R = 128 + 127 vx, G = 128 + 127 vy (vx, vy clipped to [-1, 1]), B = 255 |v| (clipped).
+    R = 128 + 127 vx, G = 128 + 127 vy (vx, vy clipped to [-1, 1]) and B = the index of the edge shown
+    (per cell the strongest one's when no ``edge`` is given; modulo 256), so that the page colours each arrow
+    by its edge.
 
     Args:
         pafs: ``(2E, Hm, Wm)`` one object's PAFs, x then y channel per edge.
@@ -70,11 +72,12 @@ def paf_png(pafs: np.ndarray, edge: int | None = None, *, obj_id: int) -> bytes:
         if not 0 <= edge < n_edges:
             raise NotFound(f"obj_id {obj_id} has edges 0..{n_edges - 1}, not {edge}")
         v = pf[edge]  # (2, Hm, Wm)
+        index = np.full(v.shape[1:], edge)
     else:
         mag = np.hypot(pf[:, 0], pf[:, 1])  # (E, Hm, Wm)
         best = mag.argmax(axis=0)  # (Hm, Wm)
         v = np.take_along_axis(pf, best[None, None], axis=0)[0]  # (2, Hm, Wm)
+        index = best
     v = np.clip(v, -1.0, 1.0)
-    mag = np.clip(np.hypot(v[0], v[1]), 0.0, 1.0)
-    rgb = np.stack([128 + 127 * v[0], 128 + 127 * v[1], 255 * mag], axis=-1)  # (Hm, Wm, 3)
+    rgb = np.stack([128 + 127 * v[0], 128 + 127 * v[1], index % 256], axis=-1)  # (Hm, Wm, 3)
     return rgb_png(np.round(rgb).astype(np.uint8))

@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal, Sequence
 
-from kppaf_core.evaluation.overlay import AXIS_COLOURS, GT_COLOUR, PALETTE
+from kppaf_core.evaluation.overlay import AXIS_COLOURS, FAIL_COLOUR, GT_COLOUR, PALETTE, PASS_COLOUR, edge_colours
 from kppaf_core.geometry import BOX_EDGES
 from kppaf_web import decoding, encode
 from kppaf_web import schemas as S
@@ -31,7 +31,8 @@ from kppaf_web.scoring import Computed, ScoreBoard, Scorer, metric_thresholds, s
 
 __all__ = ["Inspector"]
 
-_COLOURS = S.Colours(palette=list(PALETTE), ground_truth=GT_COLOUR, axes=list(AXIS_COLOURS))
+_COLOURS = S.Colours(palette=list(PALETTE), ground_truth=GT_COLOUR, passed=PASS_COLOUR, failed=FAIL_COLOUR,
+                     axes=list(AXIS_COLOURS))
 
 
 class Inspector:
@@ -173,30 +174,34 @@ class Inspector:
         running background thread, scores the rest here."""
         return True if self.source == "ground_truth" else self.board.wait(timeout)
 
-    def default_params(self) -> S.DecodeParams | None:
-        nets = self.networks.nets
-        return decoding.params_of(nets[0].predictor.decode_cfg) if nets else None
+    def default_params(self) -> list[S.DecodeParams]:
+        """Each network's stored decoder settings, in ``networks.nets`` order."""
+        return decoding.model_params(self.networks.nets)
 
-    def sliders(self) -> list[S.SliderSpec]:
+    def model_infos(self) -> list[S.ModelInfo]:
+        """The session's networks, each with its own stored settings and the sliders at them."""
         nets = self.networks.nets
         if not nets:
             return []
         k_max = max(o.num_keypoints for o in self.networks.specs.values())
-        return decoding.sliders(nets[0].predictor.decode_cfg, k_max)
+        return [S.ModelInfo(index=i, name=net.name, obj_ids=[o.obj_id for o in net.predictor.objects],
+                            decode=decoding.params_of(net.predictor.decode_cfg),
+                            sliders=decoding.sliders(net.predictor.decode_cfg, k_max))
+                for i, net in enumerate(nets)]
 
     def _compute_default(self, ref: FrameRef) -> Computed:
         """The prediction with the checkpoints' own decoder settings (``ScoreBoard`` calls it once a frame)."""
         maps = None
         if self.source == "checkpoints":
             maps = self.networks.maps(ref)
-            instances, peaks, timings = decoding.decode_maps(self.networks.nets, maps, ref.frame.K, None)
+            instances, peaks, timings = decoding.decode_maps(self.networks.nets, maps, ref.frame.K)
             params = self.default_params()
         elif self.source == "results":
             f = ref.frame
             (instances, timings), peaks, params = decoding.results_instances(
-                self._results.get((f.split, f.scene_id, f.im_id), [])), [], None
+                self._results.get((f.split, f.scene_id, f.im_id), [])), [], []
         else:
-            instances, peaks, timings, params = [], [], {}, None
+            instances, peaks, timings, params = [], [], {}, []
         pred, stats, scores = self.scorer.prediction(ref, instances, peaks, timings, params)
         return pred, stats, scores, maps
 
@@ -210,13 +215,16 @@ class Inspector:
         return S.Overlay(frame=self.summary_of(ref), width=w, height=h, K=ref.frame.K.tolist(),
                          maps=self.networks.map_infos(maps), prediction=pred)
 
-    def decode(self, frame_id: str, params: S.DecodeParams) -> S.Prediction:
-        """Grouping and PnP re-run on the frame's cached network output with other settings."""
+    def decode(self, frame_id: str, request: S.DecodeRequest) -> S.Prediction:
+        """Grouping and PnP re-run on the frame's cached network output with other settings, per model
+        (``request.models[i]`` for network ``i``; missing or None: its stored settings)."""
         ref = self.ref(frame_id)
         if not self.networks:
             raise Unavailable("nothing to decode: this session has no network (start it with --checkpoint)")
+        nets = self.networks.nets
+        params = decoding.model_params(nets, request.models)  # BadRequest for too many entries
         maps = self.networks.maps(ref)
-        instances, peaks, timings = decoding.decode_maps(self.networks.nets, maps, ref.frame.K, params)
+        instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, request.models)
         return self.scorer.prediction(ref, instances, peaks, timings, params)[0]
 
     def summary(self) -> S.Summary:
@@ -228,6 +236,45 @@ class Inspector:
 
     # -- info ----------------------------------------------------------------------------------------------
 
+    def note(self) -> str:
+        """What the frames are (synthetic: kppaf synth's seed) and, per network, whether it was trained on
+        them, so that a split named "train" is not taken for training data when it was held out."""
+        import json
+
+        root = Path(self.dataset.root).resolve()
+        parts = []
+        try:
+            synth = json.loads((root / "synth_config.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            synth = None
+        if isinstance(synth, dict) and synth.get("generator") == "kppaf.synth":
+            parts.append(f"synthetic frames rendered by kppaf synth (seed {synth.get('seed', '?')})")
+        nets = self.networks.nets
+        seen, elsewhere, unknown = [], [], []
+        for net in nets:
+            if net.trained_on is None:
+                unknown.append(net.name)
+                continue
+            folder, split = net.trained_on
+            p = Path(folder).expanduser()
+            try:
+                same = p.exists() and p.resolve() == root
+            except OSError:
+                same = False
+            (seen if same else elsewhere).append((net.name, split if same else p.name))
+        for name, split in seen:
+            parts.append(f"{name} was trained on split '{split}' of these frames: its scores there are not held out")
+        if elsewhere and not seen:
+            names = sorted({folder for _, folder in elsewhere})
+            parts.append(f"held out: no model shown was trained on this folder (they were trained on "
+                         f"{', '.join(repr(n) for n in names)}); the split names ({', '.join(self.splits)}) are "
+                         "the dataset's own, not training data")
+        elif elsewhere:
+            parts.append("trained on other folders: " + ", ".join(f"{n} ({f!r})" for n, f in elsewhere))
+        if unknown:
+            parts.append(f"the training data of {', '.join(unknown)} is not recorded")
+        return "; ".join(parts)
+
     def info(self) -> S.Info:
         infos = self.dataset.models_info()
         objects = []
@@ -236,12 +283,15 @@ class Inspector:
             net = self.networks.net_of.get(oid)
             model = self.models.get(oid)
             symmetric = model.symmetric if model else (infos[oid].is_symmetric if oid in infos else False)
+            edges = [(int(a), int(b)) for a, b in spec.edges] if spec else []
             objects.append(S.ObjectInfo(
                 obj_id=oid, name=self.names.get(oid, f"obj {oid}"), diameter_mm=self.diameters.get(oid),
                 symmetric=bool(symmetric), num_keypoints=spec.num_keypoints if spec else 0,
                 keypoint_names=net.keypoint_names.get(oid, []) if net else [],
-                edges=[(int(a), int(b)) for a, b in spec.edges] if spec else [], has_maps=net is not None))
+                edges=edges, has_maps=net is not None,
+                model=self.networks.nets.index(net) if net is not None else None,
+                edge_colours=edge_colours(len(edges))))
         return S.Info(title=self.title, dataset=self.dataset.name, source=self.source, splits=self.splits,
-                      num_frames=self.num_frames, objects=objects, has_maps=bool(self.networks),
-                      decode=self.default_params(), sliders=self.sliders(), thresholds=metric_thresholds(),
+                      num_frames=self.num_frames, objects=objects, note=self.note(), has_maps=bool(self.networks),
+                      models=self.model_infos(), thresholds=metric_thresholds(),
                       box_edges=BOX_EDGES.tolist(), colours=_COLOURS)

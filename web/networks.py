@@ -29,6 +29,7 @@ class Net:
     predictor: object  # kppaf_core.inference.predict.Predictor
     object_names: dict[int, str]
     keypoint_names: dict[int, list[str]]
+    trained_on: tuple[str, str] | None = None  # (dataset folder as given to kppaf train, its training split)
     lock: threading.Lock = field(default_factory=threading.Lock)  # one forward pass at a time
 
     @cached_property
@@ -55,7 +56,9 @@ def load_net(path: Path, device: str) -> Net:
     predictor = Predictor.from_checkpoint(path, device=device)
     names = {o.obj_id: ks.object.name for o, ks in zip(predictor.objects, c.keypoint_sets)}
     kp_names = {o.obj_id: [k.name for k in ks.keypoints] for o, ks in zip(predictor.objects, c.keypoint_sets)}
-    return Net(path.name if path.suffix else str(path), predictor, names, kp_names)
+    cfg = getattr(c, "config", None)
+    trained_on = (str(cfg.dataset), str(cfg.train_split)) if getattr(cfg, "dataset", None) else None
+    return Net(path.name if path.suffix else str(path), predictor, names, kp_names, trained_on)
 
 
 class Networks:

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from kppaf_core.config import DecodeConfig, knob_range, knob_values
 from kppaf_core.evaluation.registry import METRICS
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 # The metrics of the registry that the page shows per instance (with a pass rule), and those with an
 # accuracy-threshold curve (the AuC metrics), in the registry's order.
@@ -72,6 +72,14 @@ class DecodeParams(_Model):
         None, description="best: one instance per object; all: every instance. None: the checkpoint's setting.")
 
 
+class DecodeRequest(_Model):
+    """What the decode debugger sends: settings per network of the session (``Info.models``, in order)."""
+
+    models: list[DecodeParams | None] = Field(
+        [], description="One entry per model of Info.models: its settings; null (or a shorter list): that model "
+        "decodes with its stored settings.")
+
+
 class SliderSpec(_Model):
     """One slider of the decode debugger; ``name`` is a ``DecodeParams`` field."""
 
@@ -91,6 +99,16 @@ class MetricThreshold(_Model):
     description: str
 
 
+class ModelInfo(_Model):
+    """One network of the session (a checkpoint): its objects and its own stored decoder settings."""
+
+    index: int = Field(description="Its place in Info.models and in DecodeRequest.models.")
+    name: str = Field(description="The checkpoint's file (or run folder) name.")
+    obj_ids: list[int]
+    decode: DecodeParams = Field(description="The decoder settings stored in the checkpoint.")
+    sliders: list[SliderSpec] = Field(description="The decode debugger's sliders, at the stored settings.")
+
+
 class ObjectInfo(_Model):
     obj_id: int
     name: str
@@ -100,6 +118,9 @@ class ObjectInfo(_Model):
     keypoint_names: list[str]
     edges: list[tuple[int, int]] = Field(description="PAF edges as keypoint index pairs.")
     has_maps: bool = Field(description="A network predicts this object: heatmaps, PAFs and peaks exist.")
+    model: int | None = Field(description="Index in Info.models of the network that predicts it.")
+    edge_colours: list[tuple[int, int, int]] = Field(
+        description="RGB colour of each PAF edge: the skeleton's edges and the PAF arrows.")
 
 
 RGB = tuple[int, int, int]
@@ -108,8 +129,12 @@ RGB = tuple[int, int, int]
 class Colours(_Model):
     """The colours of the page, those of ``kppaf_core.evaluation.overlay``'s images (RGB 0..255)."""
 
-    palette: list[RGB] = Field(description="Predicted instance i (and the i-th curve of a plot): palette[i % len].")
-    ground_truth: RGB
+    palette: list[RGB] = Field(description="Predicted instance i (and the i-th curve of a plot): palette[i % len]; "
+                               "no red or green, which mean fail and pass.")
+    ground_truth: RGB = Field(description="A ground truth without a matched estimate (matched ones take their "
+                              "estimate's colour).")
+    passed: RGB
+    failed: RGB
     axes: list[RGB] = Field(description="A pose's x, y and z axes.")
 
 
@@ -121,9 +146,9 @@ class Info(_Model):
     splits: list[str]
     num_frames: int
     objects: list[ObjectInfo]
+    note: str = Field(description="What the frames are, and which of them (if any) the networks were trained on.")
     has_maps: bool
-    decode: DecodeParams | None = Field(description="The checkpoints' decoder settings (null without a network).")
-    sliders: list[SliderSpec]
+    models: list[ModelInfo] = Field(description="The session's networks, each with its own decoder settings.")
     thresholds: list[MetricThreshold]
     box_edges: list[tuple[int, int]] = Field(description="Corner pairs of PoseGeometry.box.")
     colours: Colours
@@ -219,7 +244,8 @@ class MapInfo(_Model):
 
 
 class Prediction(_Model):
-    params: DecodeParams | None = Field(description="The decoder settings used (null: results CSV).")
+    params: list[DecodeParams] = Field(
+        description="The decoder settings each model of Info.models used, in order (empty: results CSV).")
     instances: list[PredictedInstance]
     ground_truth: list[GroundTruth]
     peaks: list[PeakList]
@@ -237,15 +263,15 @@ class Overlay(_Model):
 
 
 class AucRow(_Model):
-    """One row of the paper's table: AuC in % (PoseCNN's VOC-style) and BOP recalls (0..1)."""
+    """One row of the paper's table, every figure in %: AuC (PoseCNN's VOC-style) and BOP recalls."""
 
     key: str = Field(description="The obj_id, or 'mean'.")
     name: str
     add: float = Field(description="ADD(-S) AuC to 10 cm: ADD-S for symmetric objects.")
     adds: float = Field(description="ADD-S AuC to 10 cm.")
     proj2d: float = Field(description="2D projection AuC to 40 px.")
-    mssd: float | None = Field(description="BOP MSSD recall.")
-    mspd: float | None = Field(description="BOP MSPD recall.")
+    mssd: float | None = Field(description="BOP MSSD recall in %.")
+    mspd: float | None = Field(description="BOP MSPD recall in %.")
     n: int = Field(description="Ground-truth instances.")
 
 
@@ -267,6 +293,6 @@ class Summary(_Model):
     complete: bool = Field(description="Every frame is scored; until then the table covers the frames so far.")
     scored: int
     num_frames: int
-    table: list[AucRow] = Field(description="AuC in % (PoseCNN's VOC-style), MSSD and MSPD BOP recalls (0..1).")
+    table: list[AucRow] = Field(description="AuC (PoseCNN's VOC-style) and MSSD and MSPD BOP recalls, all in %.")
     markdown: str
     curves: list[CurvePanel]

@@ -100,7 +100,7 @@ class Scorer:
         return out
 
     def prediction(self, ref: FrameRef, instances: list, peaks: list[S.PeakList], timings: dict[str, float],
-                   params: S.DecodeParams | None) -> tuple[S.Prediction, FrameStats, list]:
+                   params: list[S.DecodeParams]) -> tuple[S.Prediction, FrameStats, list]:
         """The page's view of a frame's predicted instances (``predict.PredictedInstance``), their stats for
         the frame list, and ``score_frame``'s per-ground-truth scores."""
         from kppaf_core.evaluation.evaluate import score_frame
@@ -158,11 +158,11 @@ def summary(scores: Sequence, image_widths: Sequence[int], models: dict, names: 
     result = EvalResult(scores=list(scores), models=models, image_widths=list(image_widths))
     table = result.table() if scores else {}
 
-    def fin(x):
-        return float(x) if math.isfinite(x) else None
+    def pct(recall):  # a BOP recall (0..1) in %, the table's one scale
+        return 100.0 * float(recall) if math.isfinite(recall) else None
 
     rows = [S.AucRow(key=key, name="mean" if key == "mean" else names.get(int(key), f"obj {key}"),
-                     add=v["ADD"], adds=v["ADD-S"], proj2d=v["2D"], mssd=fin(v["MSSD"]), mspd=fin(v["MSPD"]),
+                     add=v["ADD"], adds=v["ADD-S"], proj2d=v["2D"], mssd=pct(v["MSSD"]), mspd=pct(v["MSPD"]),
                      n=int(v["n"])) for key, v in table.items()]
     markdown = format_table({"paf": table}, names).split("\n\nBOP")[0].rstrip() + "\n" if table else ""
     panels = []

@@ -11,12 +11,24 @@ import numpy as np
 
 from kppaf_core.geometry import BOX_EDGES, box_corners, cell_to_px_affine, compose, invert, project_cam
 
-# One colour per instance (RGB), the ground truth in white, a pose's x, y, z axes in red, green, blue.
-# The inspection page draws with these too (sent in its /api/info).
-PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-           (70, 240, 240), (240, 50, 230)]
+# One colour per instance (RGB), without red and green: those mean fail and pass (PASS_COLOUR,
+# FAIL_COLOUR). A ground truth without an estimate in white; a pose's x, y, z axes in red, green, blue. PAF
+# edges have a colour each (``edge_colours``), in the skeletons and the PAF arrows alike. The inspection page
+# draws with these too (sent in its /api/info).
+PALETTE = [(255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240), (240, 50, 230),
+           (250, 190, 212), (170, 110, 40)]
+PASS_COLOUR = (60, 180, 75)
+FAIL_COLOUR = (230, 25, 75)
 GT_COLOUR = (255, 255, 255)
 AXIS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
+
+
+def edge_colours(num_edges: int) -> list[tuple[int, int, int]]:
+    """RGB colours of ``num_edges`` PAF edges: hues evenly around the colour wheel, bright."""
+    import colorsys
+
+    return [tuple(int(round(255 * c)) for c in colorsys.hsv_to_rgb(e / max(1, num_edges), 0.75, 1.0))
+            for e in range(num_edges)]
 
 
 def heatmap_overlay(rgb: np.ndarray, heatmaps: np.ndarray, A_in_img: np.ndarray, *, stride: int,
@@ -42,15 +54,17 @@ def heatmap_overlay(rgb: np.ndarray, heatmaps: np.ndarray, A_in_img: np.ndarray,
 
 def draw_skeleton(rgb: np.ndarray, uv_px: np.ndarray, edges: np.ndarray, colour: Sequence[int], *,
                   radius: int = 4, thickness: int = 2) -> np.ndarray:
-    """Keypoints ``(K, 2)`` (NaN = missing) and their edges on a copy of the image."""
+    """Keypoints ``(K, 2)`` (NaN = missing) in the instance's ``colour`` and their edges, each in its edge
+    colour (``edge_colours``), on a copy of the image."""
     import cv2
 
     out = np.ascontiguousarray(rgb.copy())
     ok = np.isfinite(uv_px).all(axis=1)
     pts = np.where(ok[:, None], uv_px, 0).round().astype(int)
-    for a, b in np.asarray(edges):
+    edges = np.asarray(edges).reshape(-1, 2)
+    for (a, b), c in zip(edges, edge_colours(len(edges))):
         if ok[a] and ok[b]:
-            cv2.line(out, tuple(pts[a]), tuple(pts[b]), tuple(int(c) for c in colour), thickness, cv2.LINE_AA)
+            cv2.line(out, tuple(pts[a]), tuple(pts[b]), c, thickness, cv2.LINE_AA)
     for k in np.flatnonzero(ok):
         cv2.circle(out, tuple(pts[k]), radius, tuple(int(c) for c in colour), -1, cv2.LINE_AA)
         cv2.putText(out, str(k), tuple(pts[k] + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
@@ -92,7 +106,7 @@ def prediction_overlay(rgb: np.ndarray, K: np.ndarray, instances: Sequence, obje
                        stride: int | None = None,
                        ground_truth: Sequence = (), vertices_mm: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """One picture of a frame's result: heatmaps (if given) beneath, each instance's skeleton and pose
-    in its own colour, and the ground-truth poses as dashed white boxes. ``heatmaps`` need ``A_in_img`` and
+    in its own colour (skeleton edges in their edge colours), and the ground-truth poses as dashed white boxes. ``heatmaps`` need ``A_in_img`` and
     the network's ``stride``."""
     out = rgb
     if heatmaps is not None:

@@ -87,15 +87,21 @@ def test_info_describes_the_session_without_paths(client, box_root):
     (obj,) = info["objects"]
     assert obj["obj_id"] == 1 and obj["name"] == "demo_box" and obj["num_keypoints"] == 8
     assert len(obj["edges"]) == 12 and len(obj["keypoint_names"]) == 8
-    assert {s["name"] for s in info["sliders"]} == {"peak_threshold", "paf_score_threshold", "min_fraction",
-                                                  "min_keypoints", "ransac_threshold_px"}
+    (model,) = info["models"]
+    assert model["index"] == 0 and model["name"] == BOX_CHECKPOINT.name and model["obj_ids"] == [1]
+    assert obj["model"] == 0 and len(obj["edge_colours"]) == 12 and len(set(map(tuple, obj["edge_colours"]))) == 12
+    assert {s["name"] for s in model["sliders"]} == {"peak_threshold", "paf_score_threshold", "min_fraction",
+                                                   "min_keypoints", "ransac_threshold_px"}
     # The decoder the checkpoint was shipped with (its own thresholds, not the library defaults).
     from kppaf_core.learning import checkpoint as ckpt
 
     stored = ckpt.load(BOX_CHECKPOINT).config.decode
-    assert info["decode"]["peak_threshold"] == stored.peaks.threshold != 0.1
-    assert info["decode"]["ransac_threshold_px"] == stored.pnp.reproj_threshold_px
-    assert info["decode"]["min_fraction"] == stored.group.min_fraction and info["decode"]["keep"] == stored.keep
+    d = model["decode"]
+    assert d["peak_threshold"] == stored.peaks.threshold != 0.1
+    assert d["ransac_threshold_px"] == stored.pnp.reproj_threshold_px
+    assert d["min_fraction"] == stored.group.min_fraction and d["keep"] == stored.keep
+    # The frames' origin: kppaf synth's seed, and that the model was trained on another folder.
+    assert "seed 1000" in info["note"] and "held out" in info["note"]
     assert str(box_root) not in r.text and "/tmp" not in r.text
 
 
@@ -190,7 +196,9 @@ def test_summary_is_the_papers_table_of_kppaf_eval(client, reference):
     row = next(r for r in sm["table"] if r["key"] == "1")
     assert row["name"] == "demo_box" and row["n"] == want["1"]["n"]
     assert row["add"] == pytest.approx(want["1"]["ADD"]) and row["adds"] == pytest.approx(want["1"]["ADD-S"])
-    assert row["proj2d"] == pytest.approx(want["1"]["2D"]) and row["mssd"] == pytest.approx(want["1"]["MSSD"])
+    assert row["proj2d"] == pytest.approx(want["1"]["2D"])
+    # One scale: the BOP recalls in % like the AuC columns (kppaf eval's table gives them as 0..1).
+    assert row["mssd"] == pytest.approx(100 * want["1"]["MSSD"]) and row["mspd"] == pytest.approx(100 * want["1"]["MSPD"])
     assert "| demo_box |" in sm["markdown"] and "| object | ADD | ADD-S | 2D | detected % | n |" in sm["markdown"]
     assert [p["metric"] for p in sm["curves"]] == ["ADD(-S)", "ADD-S", "2D"]
     for panel in sm["curves"]:
@@ -202,27 +210,34 @@ def test_summary_is_the_papers_table_of_kppaf_eval(client, reference):
 
 def test_decode_reruns_grouping_and_pnp_on_the_cached_maps(client, server):
     fid = frame_ids(client)[1]
-    info = client.get("/api/info").json()
-    default = client.get(f"/api/frames/{fid}/overlay").json()["prediction"]
-    same = client.post(f"/api/frames/{fid}/decode", json=info["decode"]).json()
-    assert same["instances"] == default["instances"] and same["peaks"] == default["peaks"]
+    (model,) = client.get("/api/info").json()["models"]
+    stored = model["decode"]
 
-    top = next(s for s in info["sliders"] if s["name"] == "peak_threshold")["max"]  # 0.99: below 1, the range's open end
-    high = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": top}).json()
+    def decode(**changes):
+        return client.post(f"/api/frames/{fid}/decode", json={"models": [{**stored, **changes}]}).json()
+
+    default = client.get(f"/api/frames/{fid}/overlay").json()["prediction"]
+    same = decode()
+    assert same["instances"] == default["instances"] and same["peaks"] == default["peaks"]
+    assert same["params"] == default["params"] == [stored]
+    assert client.post(f"/api/frames/{fid}/decode", json={"models": [None]}).json()["instances"] == default["instances"]
+
+    top = next(s for s in model["sliders"] if s["name"] == "peak_threshold")["max"]  # 0.99: below 1, the open end
+    high = decode(peak_threshold=top)
     assert high["instances"] == [] and all(p["xy"] == [] for p in high["peaks"])
-    low = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": 0.02}).json()
+    assert high["params"][0]["peak_threshold"] == top
+    low = decode(peak_threshold=0.02)
     assert sum(len(p["xy"]) for p in low["peaks"]) > sum(len(p["xy"]) for p in default["peaks"])
-    strict = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "min_keypoints": 8}).json()
+    strict = decode(min_keypoints=8)
     assert all(i["num_keypoints"] == 8 for i in strict["instances"])
-    everything = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "keep": "all",
-                                                                 "min_fraction": 0.0, "min_keypoints": 1}).json()
+    everything = decode(keep="all", min_fraction=0.0, min_keypoints=1)
     assert len(everything["instances"]) >= len(default["instances"])
     # The network is not run again: its timings are the cached ones; the decoding itself is fast.
     assert same["timings_ms"]["network"] == default["timings_ms"]["network"]
     walls = []
     for thr in np.linspace(0.05, 0.5, 10):
         t0 = time.perf_counter()
-        r = client.post(f"/api/frames/{fid}/decode", json={**info["decode"], "peak_threshold": float(thr)})
+        r = client.post(f"/api/frames/{fid}/decode", json={"models": [{**stored, "peak_threshold": float(thr)}]})
         walls.append(time.perf_counter() - t0)
         assert r.status_code == 200
     assert np.median(walls) < 0.1, walls
@@ -246,7 +261,9 @@ def test_heatmap_and_paf_images_hold_the_network_output(client, reference):
     best = np.hypot(vec[:, 0], vec[:, 1]).argmax(axis=0)  # (Hm, Wm) the strongest edge per cell
     v = np.clip(np.take_along_axis(vec, best[None, None], axis=0)[0], -1, 1)  # (2, Hm, Wm)
     np.testing.assert_array_equal(both[..., 0], np.round(128 + 127 * v[0]))
-    np.testing.assert_array_equal(both[..., 2], np.round(255 * np.clip(np.hypot(v[0], v[1]), 0, 1)))
+    # B: the edge each cell shows, so that the page colours its arrow by edge.
+    np.testing.assert_array_equal(both[..., 2], best)
+    assert (edge[..., 2] == 3).all()
 
 
 def test_images_are_the_dataset_files(client, reference):
@@ -399,8 +416,18 @@ def test_bad_decode_settings_are_rejected(client, body, status):
     if isinstance(body, str):
         r = client.post(f"/api/frames/{fid}/decode", content=body, headers={"content-type": "application/json"})
     else:
-        r = client.post(f"/api/frames/{fid}/decode", json=body)
+        r = client.post(f"/api/frames/{fid}/decode", json={"models": [body]})
     assert r.status_code == status and r.json()["message"].startswith("invalid request")
+
+
+def test_decode_settings_name_their_models(client):
+    """Settings go per model (Info.models); settings at the top level or for models the session lacks are
+    refused with a message, not applied to some model."""
+    fid = frame_ids(client)[0]
+    r = client.post(f"/api/frames/{fid}/decode", json={"peak_threshold": 0.5})
+    assert r.status_code == 422 and "peak_threshold" in r.json()["message"]
+    r = client.post(f"/api/frames/{fid}/decode", json={"models": [None, {"peak_threshold": 0.5}]})
+    assert r.status_code == 400 and "2 models" in r.json()["message"] and "has 1" in r.json()["message"]
 
 
 def test_request_bodies_over_the_limit_are_refused_before_they_are_read(client, server):
@@ -561,7 +588,7 @@ def test_ground_truth_only_session(tmp_path):
     app = create_app(tiny.root, splits=["test"])
     with ServerThread(app) as srv, httpx.Client(base_url=srv.url) as c:
         info = c.get("/api/info").json()
-        assert info["source"] == "ground_truth" and not info["has_maps"] and info["decode"] is None
+        assert info["source"] == "ground_truth" and not info["has_maps"] and info["models"] == []
         assert {o["obj_id"] for o in info["objects"]} == {1, 2}
         fid = c.get("/api/frames").json()["frames"][0]["id"]
         ov = c.get(f"/api/frames/{fid}/overlay").json()
@@ -596,7 +623,7 @@ def test_results_csv_session_scores_the_csv_poses(tmp_path, box_root, reference)
     with ServerThread(app) as srv, httpx.Client(base_url=srv.url) as c:
         assert app.state.inspector.wait_scored(timeout=120)
         info = c.get("/api/info").json()
-        assert info["source"] == "results" and not info["has_maps"] and info["sliders"] == []
+        assert info["source"] == "results" and not info["has_maps"] and info["models"] == []
         table = want.table()["1"]
         row = next(r for r in c.get("/api/summary").json()["table"] if r["key"] == "1")
         assert row["add"] == pytest.approx(table["ADD"]) and row["proj2d"] == pytest.approx(table["2D"])

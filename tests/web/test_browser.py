@@ -18,7 +18,7 @@ from web_support import scored_box_server
 
 TIMEOUT_MS = 30_000
 LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "layer-gt", "layer-metrics",
-          "layer-timings", "pose-contour", "pose-box", "pose-axes"]
+          "pose-contour", "pose-box", "pose-axes", "gt-outline"]
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +87,16 @@ def test_every_overlay_toggles_and_the_decoder_redraws(page, page_server):
         page.click(f"#{layer}")
         wait_idle(page, n)
         assert canvas_hash(page) == before, f"toggling {layer} back did not restore the canvas"
+
+    # The timings are a table beside the image, never drawn over it.
+    before = canvas_hash(page)
+    assert page.locator("#timings-panel").is_hidden()
+    n = renders(page)
+    page.click("#layer-timings")
+    wait_idle(page, n)
+    assert canvas_hash(page) == before and page.locator("#timings-panel").is_visible()
+    assert "network" in page.inner_text("#timings-table")
+    page.click("#layer-timings")
 
     # Heatmap of one keypoint, and the PAF as angle colour: other pictures again.
     page.check("#layer-heatmap")

@@ -40,12 +40,52 @@ export function segment(ctx, a, b) {
   ctx.stroke();
 }
 
-/** A text label with a dark background, at screen position p (its baseline's left end). */
-export function label(ctx, text, p, colour) {
+const LABEL_H = 16;
+
+function overlaps(a, b) {
+  return a[0] < b[0] + b[2] && b[0] < a[0] + a[2] && a[1] < b[1] + b[3] && b[1] < a[1] + a[3];
+}
+
+/** Place text labels so that none covers another: each tries its anchor (screen pixels; the label sits
+ * just above it), then rows further up and down in turn, inside the canvas. Items: {text, anchor, ...};
+ * returns them with rect = [x, y, w, h]. */
+export function layoutLabels(ctx, items) {
   ctx.font = "12px system-ui, sans-serif";
-  const w = ctx.measureText(text).width;
-  ctx.fillStyle = "rgba(0,0,0,0.65)";
-  ctx.fillRect(p[0], p[1] - 12, w + 6, 15);
-  ctx.fillStyle = colour;
-  ctx.fillText(text, p[0] + 3, p[1]);
+  const W = ctx.canvas.width, H = ctx.canvas.height;
+  const placed = [];
+  for (const it of items) {
+    const w = ctx.measureText(it.text).width + 6 + (it.swatch ? 14 : 0);
+    const x = Math.min(Math.max(2, it.anchor[0]), Math.max(2, W - w - 2));
+    let rect = null;
+    for (let n = 0; n < 60 && !rect; n++) {
+      const dy = (n % 2 ? 1 : -1) * Math.ceil(n / 2) * (LABEL_H + 2);
+      const y = Math.min(Math.max(2, it.anchor[1] - LABEL_H - 2 + dy), Math.max(2, H - LABEL_H - 2));
+      const r = [x, y, w, LABEL_H];
+      if (!placed.some((p) => overlaps(p.rect, r))) rect = r;
+    }
+    placed.push({ ...it, rect: rect || [x, 2, w, LABEL_H] });
+  }
+  return placed;
+}
+
+/** Draw a label placed by layoutLabels: dark box, optional colour swatch, text; a thin line back to its
+ * anchor when it had to move away from it. */
+export function drawPlacedLabel(ctx, it) {
+  const [x, y, w, h] = it.rect;
+  if (Math.abs(y + h + 2 - it.anchor[1]) > h || Math.abs(x - it.anchor[0]) > 4) {
+    ctx.strokeStyle = it.swatch || it.colour;
+    ctx.lineWidth = 1;
+    segment(ctx, [x + 4, y + (y < it.anchor[1] ? h : 0)], it.anchor);
+  }
+  ctx.font = "12px system-ui, sans-serif";
+  ctx.fillStyle = "rgba(0,0,0,0.72)";
+  ctx.fillRect(x, y, w, h);
+  let tx = x + 3;
+  if (it.swatch) {
+    ctx.fillStyle = it.swatch;
+    ctx.fillRect(x + 3, y + 3, 10, h - 6);
+    tx += 14;
+  }
+  ctx.fillStyle = it.colour;
+  ctx.fillText(it.text, tx, y + h - 4);
 }

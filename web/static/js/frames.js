@@ -3,11 +3,13 @@
 
 import { getJSON, loadBitmap, tracked } from "./api.js";
 import { resize } from "./canvas.js";
-import { paramsAreDefault, requestDecode } from "./decoder.js";
+import { followObjects, paramsAreDefault, requestDecode } from "./decoder.js";
 import { $, S, el, setStatus } from "./state.js";
 import { refreshMaps, renderPanels } from "./view.js";
 
-export async function loadFrames() {
+/** Load the frame list (filter and sort of the controls); opts.first: select its first frame (a new order
+ * starts at its top), else keep the selected frame wherever it moved. */
+export async function loadFrames(opts) {
   const q = new URLSearchParams({ sort: $("sort").value, limit: "5000" });
   if ($("obj-filter").value) q.set("obj_id", $("obj-filter").value);
   let list;
@@ -23,13 +25,14 @@ export async function loadFrames() {
     (S.info.source !== "ground_truth" ? `, ${list.scored}/${list.num_frames} scored` : "");
   renderList();
   if (!S.frames.length) { S.current = -1; return; }
-  let idx = currentId ? S.frames.findIndex((f) => f.id === currentId) : -1;
+  const first = opts && opts.first;
+  let idx = currentId && !first ? S.frames.findIndex((f) => f.id === currentId) : first ? 0 : -1;
   const hash = new URLSearchParams(location.hash.slice(1)).get("frame");
   if (idx < 0 && hash) idx = S.frames.findIndex((f) => f.id === hash);
   if (idx < 0) idx = 0;
   if (S.overlay && S.overlay.frame.id === S.frames[idx].id) S.current = idx; // same frame, maybe moved
   else await selectFrame(idx);
-  highlight();
+  highlight(first);
 }
 
 function badge(f) {
@@ -56,9 +59,12 @@ function renderList() {
   highlight();
 }
 
-function highlight() {
-  const items = $("frame-list").children;
+/** Mark the selected frame in the list and scroll it into view (toTop: the list scrolled to its top). */
+function highlight(toTop) {
+  const ol = $("frame-list");
+  const items = ol.children;
   for (let i = 0; i < items.length; i++) items[i].classList.toggle("current", i === S.current);
+  if (toTop) ol.scrollTop = 0;
   const cur = items[S.current];
   if (cur) cur.scrollIntoView({ block: "nearest" });
 }
@@ -85,6 +91,7 @@ async function selectFrame(i) {
     const [overlay, image] = await tracked(Promise.all([getJSON(`/api/frames/${f.id}/overlay`),
       loadBitmap(`/api/frames/${f.id}/image`)]));
     if (S.frames[S.current] !== f) return; // another frame was chosen meanwhile
+    if (!$("obj-filter").value) followObjects(overlay.frame.obj_ids);
     S.overlay = overlay;
     S.image = image;
     S.prediction = overlay.prediction;
@@ -92,7 +99,7 @@ async function selectFrame(i) {
     S.paf.key = null;
     history.replaceState(null, "", `#frame=${encodeURIComponent(f.id)}`);
     const st = overlay.frame;
-    $("frame-title").textContent = `${f.id}: split ${st.split}, scene ${st.scene_id}, image ${st.im_id}, ` +
+    $("frame-title").textContent = `${f.id}: split '${st.split}', scene ${st.scene_id}, image ${st.im_id}, ` +
       `${overlay.width}x${overlay.height}, ${st.num_gt} ground-truth instance(s)`;
     setStatus("");
     resize();

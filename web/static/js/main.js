@@ -2,7 +2,7 @@
 
 import { getJSON, tracked } from "./api.js";
 import { setColours } from "./colours.js";
-import { buildSliders } from "./decoder.js";
+import { buildSliders, followObjects } from "./decoder.js";
 import { loadFrames, onKey } from "./frames.js";
 import { showThresholds } from "./metrics.js";
 import { $, S, el, setStatus } from "./state.js";
@@ -40,9 +40,10 @@ async function init() {
   const info = S.info;
   setColours(info.colours);
   for (const o of info.objects) S.objects[o.obj_id] = o;
-  $("dataset").textContent = `${info.dataset}: ${info.num_frames} frames (${info.splits.join(", ")}), ` +
-    (info.source === "checkpoints" ? "predictions of the checkpoints" :
+  $("dataset").textContent = `${info.dataset}: ${info.num_frames} frames (splits ${info.splits.join(", ")}), ` +
+    (info.source === "checkpoints" ? `predictions of ${info.models.map((m) => m.name).join(", ")}` :
       info.source === "results" ? "poses from a results CSV" : "ground truth only");
+  $("dataset-note").textContent = info.note ? `What these frames are: ${info.note}.` : "";
   if (!info.has_maps) document.body.classList.add("no-maps");
   const filter = $("obj-filter");
   for (const o of info.objects) filter.append(el("option", { value: String(o.obj_id) }, `${o.name} (${o.obj_id})`));
@@ -53,11 +54,15 @@ async function init() {
     $(id).addEventListener("change", () => refreshMaps());
   }
   for (const id of ["layer-peaks", "layer-skeleton", "layer-pose", "pose-contour", "pose-box", "pose-axes",
-    "layer-gt", "layer-metrics", "layer-timings"]) {
+    "layer-gt", "gt-outline", "layer-metrics", "layer-timings"]) {
     $(id).addEventListener("change", () => { render(); renderPanels(); });
   }
-  filter.addEventListener("change", () => loadFrames());
-  $("sort").addEventListener("change", () => loadFrames());
+  filter.addEventListener("change", () => {
+    if (filter.value) followObjects([parseInt(filter.value, 10)]);
+    loadFrames();
+  });
+  // A new order starts at its top: sorted by error, the first failure is selected and in view.
+  $("sort").addEventListener("change", () => loadFrames({ first: true }));
   document.addEventListener("keydown", onKey);
   window.addEventListener("resize", () => { S.heat.key = null; refreshMaps(); });
   await loadFrames();

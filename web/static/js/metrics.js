@@ -1,28 +1,56 @@
-// Overlay layer "metrics": a label per scored ground truth on the canvas (its first metric, pass or fail),
-// and the per-instance table. The metric columns are the server's list (info.thresholds, the registry's).
+// Overlay layer "metrics": a label per estimate (its matched ground truth and first metric, pass or fail) and
+// per ground truth without an estimate, placed so that none covers another; and the per-instance table.
+// The metric columns are the server's list (info.thresholds, the registry's).
 
-import { label, toScreen } from "./canvas.js";
-import { instColour } from "./colours.js";
-import { $, S, checked, el, fmt } from "./state.js";
+import { drawPlacedLabel, layoutLabels, toScreen } from "./canvas.js";
+import { failColour, gtColour, instColour, passColour } from "./colours.js";
+import { $, S, checked, el, fmt, hooks } from "./state.js";
 
-function topLeft(pose) {
-  const pts = (pose && pose.box ? pose.box : []).filter((p) => p);
-  if (!pts.length) return null;
-  return [Math.min(...pts.map((p) => p[0])), Math.min(...pts.map((p) => p[1]))];
+function topLeft(pts) {
+  const ok = (pts || []).filter((p) => p);
+  if (!ok.length) return null;
+  return [Math.min(...ok.map((p) => p[0])), Math.min(...ok.map((p) => p[1]))];
+}
+
+function metricText(m) {
+  return m.value === null ? `${m.name} missed` : `${m.name} ${fmt(m.value)} ${m.unit} ${m.passed ? "pass" : "fail"}`;
+}
+
+/** The labels of the current prediction: [{text, anchor (screen), colour, swatch}]. */
+function labelItems() {
+  const pred = S.prediction;
+  const items = [];
+  for (const inst of pred.instances) {
+    const tl = topLeft(inst.pose && inst.pose.in_front ? inst.pose.box : inst.keypoints);
+    if (!tl) continue;
+    const obj = S.objects[inst.obj_id];
+    const name = obj ? obj.name : `obj ${inst.obj_id}`;
+    let text, colour;
+    if (inst.matched_gt_id === null) {
+      text = `#${inst.index} ${name}: ${inst.pose ? "no ground truth (false positive)" : "no pose"}`;
+      colour = inst.pose ? failColour() : "#cccccc";
+    } else {
+      const m = inst.metrics[0];
+      text = `#${inst.index} ${name} -> gt ${inst.matched_gt_id}: ${m ? metricText(m) : "not scored"}`;
+      colour = m && m.passed ? passColour() : failColour();
+    }
+    items.push({ text, anchor: toScreen(tl), colour, swatch: instColour(inst.index) });
+  }
+  for (const g of pred.ground_truth) {
+    if (!g.metrics.length || g.matched !== null) continue; // matched ones are named by their estimate's label
+    const tl = topLeft(g.pose && g.pose.in_front ? g.pose.box : g.keypoints);
+    if (!tl) continue;
+    items.push({ text: `gt ${g.gt_id}: no estimate`, anchor: toScreen(tl), colour: failColour(), swatch: gtColour() });
+  }
+  return items;
 }
 
 export function drawMetricLabels(ctx) {
+  hooks.labels = [];
   if (!checked("layer-metrics")) return;
-  for (const g of S.prediction.ground_truth) {
-    if (!g.metrics.length) continue;
-    const tl = topLeft(g.pose);
-    if (!tl) continue;
-    const m = g.metrics[0];
-    const text = m.value === null ? `gt ${g.gt_id}: no estimate` :
-      `gt ${g.gt_id}: ${m.name} ${fmt(m.value)} ${m.unit} ${m.passed ? "pass" : "fail"}`;
-    const p = toScreen(tl);
-    label(ctx, text, [Math.max(2, p[0]), Math.max(14, p[1] - 4)], m.passed ? "#7CFC00" : "#ff6b6b");
-  }
+  const placed = layoutLabels(ctx, labelItems());
+  for (const it of placed) drawPlacedLabel(ctx, it);
+  hooks.labels = placed.map((p) => ({ text: p.text, rect: p.rect }));
 }
 
 export function showThresholds() {

@@ -1,7 +1,9 @@
-// Overlay layer "PAF": the /paf PNGs (R, G = 128 + 127 v, B = 255 |v|) as arrows per cell or angle colours.
+// Overlay layer "PAF": the /paf PNGs (R, G = 128 + 127 v, B = the edge's index) as arrows per cell, each in
+// its edge's colour (the skeleton's), or as angle colours (the legend shows their colour wheel).
 
 import { loadBitmap, tracked } from "./api.js";
 import { segment } from "./canvas.js";
+import { edgeColour } from "./colours.js";
 import { mapObjects, mapTransform } from "./maps.js";
 import { $, S, checked } from "./state.js";
 
@@ -20,11 +22,13 @@ function pafField(m, bitmap) {
   ctx.drawImage(bitmap, 0, 0);
   const px = ctx.getImageData(0, 0, w, h).data;
   const vx = new Float32Array(w * h), vy = new Float32Array(w * h), mag = new Float32Array(w * h);
+  const edge = new Uint8Array(w * h);
   const hsv = ctx.createImageData(w, h);
   for (let i = 0; i < w * h; i++) {
     vx[i] = (px[4 * i] - 128) / 127;
     vy[i] = (px[4 * i + 1] - 128) / 127;
-    mag[i] = px[4 * i + 2] / 255;
+    mag[i] = Math.min(1, Math.hypot(vx[i], vy[i]));
+    edge[i] = px[4 * i + 2];
     const hue = (Math.atan2(vy[i], vx[i]) / (2 * Math.PI) + 1) % 1;
     const [r, g, b] = hsvToRgb(hue, 1, 1);
     hsv.data[4 * i] = r; hsv.data[4 * i + 1] = g; hsv.data[4 * i + 2] = b;
@@ -34,7 +38,7 @@ function pafField(m, bitmap) {
   angle.width = w;
   angle.height = h;
   angle.getContext("2d").putImageData(hsv, 0, 0);
-  return { m, w, h, vx, vy, mag, angle };
+  return { m, w, h, vx, vy, mag, edge, angle };
 }
 
 /** Load the chosen PAF of frame `id` when the layer is on (once per frame and edge choice). */
@@ -66,11 +70,11 @@ export function drawPaf(ctx) {
     const A = f.m.A_img_map;
     const cell = Math.hypot(A[0][0], A[1][0]);
     ctx.lineWidth = 1.5 / s;
-    ctx.strokeStyle = "rgba(255,255,255,0.9)";
     for (let i = 0; i < f.h; i++) {
       for (let j = 0; j < f.w; j++) {
         const n = i * f.w + j;
         if (f.mag[n] < 0.15) continue;
+        ctx.strokeStyle = edgeColour(f.m.obj_id, f.edge[n]);
         const x = A[0][0] * j + A[0][1] * i + A[0][2], y = A[1][0] * j + A[1][1] * i + A[1][2];
         const len = 0.9 * cell * f.mag[n];
         const dx = (f.vx[n] / f.mag[n]) * len, dy = (f.vy[n] / f.mag[n]) * len;

@@ -1,18 +1,22 @@
-// Overlay layer "skeleton": each predicted instance's keypoints and PAF edges in its colour (PnP outliers
-// filled black once posed).
+// Overlay layer "skeleton": each predicted instance's keypoints in its colour (PnP outliers filled black
+// once posed) and its PAF edges, each in the edge's colour (the PAF arrows' colours).
 
-import { instColour } from "./colours.js";
+import { edgeColour, instColour } from "./colours.js";
 import { segment } from "./canvas.js";
 import { S, checked } from "./state.js";
 
-/** Keypoints (null = missing) and edges; opts.dashed: the ground truth's outline style. */
+/** Keypoints (null = missing) and edges; opts.dashed: the ground truth's style, all in `colour`;
+ * otherwise each edge in its edge colour (opts.objId) and the keypoints in `colour`. */
 export function drawSkeleton(ctx, kps, edges, colour, opts) {
   const s = S.scale;
-  ctx.strokeStyle = colour;
   ctx.lineWidth = (opts.dashed ? 1.5 : 2.5) / s;
   ctx.setLineDash(opts.dashed ? [5 / s, 4 / s] : []);
-  for (const [a, b] of edges) segment(ctx, kps[a], kps[b]);
+  edges.forEach(([a, b], e) => {
+    ctx.strokeStyle = opts.dashed ? colour : edgeColour(opts.objId, e);
+    segment(ctx, kps[a], kps[b]);
+  });
   ctx.setLineDash([]);
+  ctx.strokeStyle = colour;
   kps.forEach((p, k) => {
     if (!p) return;
     ctx.beginPath();
@@ -31,5 +35,6 @@ export function drawSkeleton(ctx, kps, edges, colour, opts) {
 export function drawSkeletons(ctx, inst) {
   const obj = S.objects[inst.obj_id];
   if (!checked("layer-skeleton") || !obj || !inst.keypoints.length) return;
-  drawSkeleton(ctx, inst.keypoints, obj.edges, instColour(inst.index), { inliers: inst.inliers, posed: !!inst.pose });
+  drawSkeleton(ctx, inst.keypoints, obj.edges, instColour(inst.index),
+    { inliers: inst.inliers, posed: !!inst.pose, objId: inst.obj_id });
 }

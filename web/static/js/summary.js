@@ -16,14 +16,15 @@ export async function loadSummary() {
     t.append(el("caption", {}, S.info.source === "ground_truth" ? "no predictions to score" : "nothing scored yet"));
     return;
   }
-  t.append(el("caption", {}, "AuC in % (ADD(-S), ADD-S to 10 cm; 2D projection to 40 px); BOP recalls"));
+  t.append(el("caption", {}, "All figures in %: AuC of ADD(-S) and ADD-S (thresholds to 10 cm) and of the 2D " +
+    "projection error (to 40 px); BOP recalls of MSSD and MSPD. n: ground-truth instances."));
   const head = el("tr");
-  for (const h of ["object", "ADD(-S)", "ADD-S", "2D", "MSSD", "MSPD", "n"]) head.append(el("th", {}, h));
+  for (const h of ["object", "ADD(-S) %", "ADD-S %", "2D %", "MSSD %", "MSPD %", "n"]) head.append(el("th", {}, h));
   t.append(head);
   for (const r of sm.table) {
     const tr = el("tr");
     tr.append(el("td", {}, r.key === "mean" ? "mean" : r.name), el("td", {}, fmt(r.add)), el("td", {}, fmt(r.adds)),
-      el("td", {}, fmt(r.proj2d)), el("td", {}, fmt(r.mssd, 3)), el("td", {}, fmt(r.mspd, 3)), el("td", {}, String(r.n)));
+      el("td", {}, fmt(r.proj2d)), el("td", {}, fmt(r.mssd)), el("td", {}, fmt(r.mspd)), el("td", {}, String(r.n)));
     if (r.key === "mean") tr.style.fontWeight = "bold";
     t.append(tr);
   }
@@ -35,9 +36,11 @@ export async function loadSummary() {
       line: { color: rgb(palette[i % palette.length]) },
     }));
     const layout = {
-      title: { text: `${panel.metric} accuracy-threshold curve` }, margin: { l: 50, r: 10, t: 40, b: 45 },
+      title: { text: `${panel.metric} accuracy-threshold curve` }, margin: { l: 50, r: 10, t: 40, b: 95 },
       xaxis: { title: { text: `threshold (${panel.unit})` }, range: [0, panel.max_threshold] },
-      yaxis: { title: { text: "accuracy" }, range: [0, 1] }, showlegend: true, legend: { x: 0.02, y: 0.98 },
+      yaxis: { title: { text: "accuracy" }, range: [0, 1] }, showlegend: true,
+      // Beneath the plot, never over the curves.
+      legend: { orientation: "h", x: 0, xanchor: "left", y: -0.3, yanchor: "top" },
     };
     Plotly.react($(`curve-${n}`), traces, layout, { displayModeBar: false, responsive: true });
   });

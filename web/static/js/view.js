@@ -1,15 +1,16 @@
-// The canvas: the frame's image and the overlay layers drawn on it in order, and the panels beside it.
+// The canvas: the frame's image and the overlay layers drawn on it in order; the legend and panels beside it.
 
 import { imageTransform } from "./canvas.js";
 import { drawGroundTruth } from "./ground_truth.js";
 import { drawHeatmap, loadHeatmap } from "./heatmap.js";
+import { renderLegend } from "./legend.js";
 import { drawMetricLabels, renderMetricsTable } from "./metrics.js";
 import { drawPaf, loadPaf } from "./paf.js";
 import { drawPeaks } from "./peaks.js";
 import { drawInstancePose } from "./pose.js";
 import { drawSkeletons } from "./skeleton.js";
 import { $, S, hooks, setStatus } from "./state.js";
-import { drawTimings, renderTimingsTable } from "./timings.js";
+import { renderTimingsTable } from "./timings.js";
 
 export function render() {
   const cv = $("view");
@@ -20,7 +21,8 @@ export function render() {
   imageTransform(ctx);
   ctx.imageSmoothingEnabled = S.scale < 2;
   ctx.drawImage(S.image, -0.5, -0.5, S.overlay.width, S.overlay.height);
-  // Image-space layers (maps beneath, then ground truth, instances, peaks), then screen-space labels.
+  // Image-space layers (maps beneath, then ground truth, instances, peaks), then screen-space labels; the
+  // timings and the legend are beside the image, never over it.
   drawHeatmap(ctx);
   drawPaf(ctx);
   imageTransform(ctx);
@@ -32,7 +34,7 @@ export function render() {
   drawPeaks(ctx);
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   drawMetricLabels(ctx);
-  drawTimings(ctx);
+  renderLegend();
   hooks.renders += 1;
   hooks.renderedAt = performance.now();
 }
