@@ -348,7 +348,8 @@ def train(
     if resume:
         c = ckpt.load(out)
         cfg, sets = c.config, list(c.keypoint_sets)
-        print(f"resuming {c.path} at step {c.step} (epoch {c.epoch}) with its saved config")
+        start_step = c.step
+        print(f"resuming {c.path} at step {c.step} ({_epoch_of(c)}) with its saved config")
         if extend_to is not None:
             if extend_to <= c.step:
                 raise ValueError(f"--extend-to {extend_to}: the run is already at step {c.step}")
@@ -394,10 +395,19 @@ def train(
                         val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
                         decode=decode, layout=ds.layout, init=None if init is None else str(ckpt.resolve(init)))
     metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
-    print(f"done: {out / ckpt.CHECKPOINT_NAME}")
-    if metrics.get("val"):
-        print("validation AuC: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
+    end = ckpt.load(out)
+    print(f"done: {end.path} at step {end.step} ({_epoch_of(end)})")
+    # Each epoch's validation was printed under the progress bar as it ended; only a run that trained no
+    # step now (resumed when already finished) shows its stored one here.
+    if metrics.get("val") and end.step == (start_step if resume else 0):
+        print("validation AuC (stored): " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
     return 0
+
+
+def _epoch_of(c) -> str:
+    """Where a checkpoint stands, in epochs counted from 1 as the training progress bar counts them."""
+    steps_in = c.step - int(c.state.get("epoch_start_step", c.step))
+    return f"after epoch {c.epoch}" if steps_in == 0 and c.epoch > 0 else f"in epoch {c.epoch + 1}"
 
 
 def synth(

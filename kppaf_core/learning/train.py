@@ -390,6 +390,9 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                             collate_fn=_collate, drop_last=True, persistent_workers=False)
         net.train()
         t_last, seen, epoch_done = time.perf_counter(), 0, False
+        # Shown from 1 (the bar and the printed lines alike); the checkpoint and log.jsonl keep the index.
+        shown_epoch = epoch + 1
+        shown_epochs = epoch + math.ceil((total_steps - epoch_start) / steps_per_epoch)
         for batch in loader:
             x = batch["image"].to(device, non_blocking=True)
             hm_gt = batch["heatmaps"].to(device, non_blocking=True)
@@ -406,7 +409,8 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             loss_value = float(loss.detach())
             if bar is not None:
                 dt = time.perf_counter() - t_last
-                bar.set_postfix(epoch=epoch, loss=f"{loss_value:.4g}", img_s=f"{seen / max(dt, 1e-9):.1f}")
+                bar.set_postfix(epoch=f"{shown_epoch}/{shown_epochs}", loss=f"{loss_value:.4g}",
+                                img_s=f"{seen / max(dt, 1e-9):.1f}")
                 bar.update(1)
             if di.is_main:
                 with open(log_file, "a") as f:
@@ -418,6 +422,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                 break
         else:
             epoch, epoch_start, epoch_done = epoch + 1, step, True
+        steps_in_epoch = steps_per_epoch if epoch_done else step - epoch_start
         metrics = dict(metrics)
         metrics["loss"] = loss_value
         if di.is_main and tc.val_frames > 0 and cfg.val_split and (step >= total_steps or epoch_done):
@@ -426,7 +431,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             with open(log_file, "a") as f:
                 f.write(json.dumps({"step": step, "epoch": epoch, "val": metrics["val"]}) + "\n")
             if bar is not None:
-                bar.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
+                bar.write(_epoch_line(shown_epoch, shown_epochs, steps_in_epoch, steps_per_epoch, step, metrics["val"]))
         save(metrics)
         if di.world_size > 1:
             tdist.barrier()
@@ -442,6 +447,14 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                  "weights_sha256": weights_digest(model)}
     (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2) + "\n")
     return metrics
+
+
+def _epoch_line(shown: int, shown_total: int, steps_in: int, steps_per_epoch: int, step: int,
+                val: dict[str, float]) -> str:
+    """The line printed after an epoch's validation, e.g. ``epoch 2/2 (2 of 3 steps), step 5: ADD 4.1, ...``:
+    epochs counted from 1, as on the progress bar; a last epoch cut short by the step budget says so."""
+    part = "" if steps_in >= steps_per_epoch else f" ({steps_in} of {steps_per_epoch} steps)"
+    return f"epoch {shown}/{shown_total}{part}, step {step}: " + ", ".join(f"{k} {v:.1f}" for k, v in val.items())
 
 
 def _truncate_log(log_file: Path, step: int) -> None:

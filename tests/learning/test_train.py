@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -150,7 +151,8 @@ def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
     dataset, ks_path = tiny
     result = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "3", "--train.val-frames", "1")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "validation AuC" in result.stdout
+    assert re.search(r"^epoch 1/1, step 3: ADD [\d.]+, ADD-S [\d.]+, 2D [\d.]+$", result.stdout, re.M), result.stdout
+    assert f"done: {tmp_path / 'run' / 'checkpoint.pt'} at step 3" in result.stdout
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     base = [sys.executable, "-m", "kppaf_core.cli"]
     ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
@@ -187,6 +189,31 @@ def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
     bad = subprocess.run([*base, "predict", str(image), "--checkpoint", str(tmp_path / "run"), "--K", "1", "2"],
                          capture_output=True, text=True, env=env, timeout=600)
     assert bad.returncode == 2 and "--K takes 4 numbers" in bad.stderr
+
+
+def test_progress_bar_and_epoch_lines_count_epochs_from_one_and_print_each_once(tiny, tmp_path):
+    """Issue 17 item 14: the bar said epoch=0 where the lines said "epoch 1", and a last partial epoch printed
+    the previous epoch's number again (and the command repeated it as "validation AuC")."""
+    dataset, ks_path = tiny
+    steps_per_epoch = sum(any(i.obj_id == 1 for i in f.instances) for f in BopDataset(dataset).frames("train")) // 2
+    total = steps_per_epoch + steps_per_epoch // 2 + 1  # one whole epoch, then one cut short
+    partial = total - steps_per_epoch
+    assert 0 < partial < steps_per_epoch
+    result = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", str(total), "--train.val-frames", "1")
+    assert result.returncode == 0, result.stdout + result.stderr
+    text = result.stdout + result.stderr.replace("\r", "\n")
+    assert set(re.findall(r"epoch=(\d+/\d+)", text)) == {"1/2", "2/2"}  # the bar, from 1
+    lines = re.findall(r"^epoch (\d+)/2\b.*$", text, re.M)
+    assert lines == ["1", "2"], text  # each epoch once, numbered as on the bar
+    assert f"epoch 2/2 ({partial} of {steps_per_epoch} steps), step {total}:" in text
+    assert "validation AuC" not in text
+    # Resumed: where the run stands, in the same numbering; a finished run shows its stored validation once.
+    again = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(tmp_path / "run"),
+                            "--resume"], capture_output=True, text=True, timeout=600,
+                           env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert f"at step {total} (in epoch 2)" in again.stdout
+    assert again.stdout.count("validation AuC (stored): ADD") == 1
 
 
 def test_slim_checkpoint_predicts_like_the_full_one(tiny, tmp_path):
