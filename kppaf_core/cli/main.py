@@ -28,6 +28,7 @@ from kppaf_core.config import (
     SynthConfig,
     TrainConfig,
     knob_range,
+    knob_values,
     with_knobs,
 )
 
@@ -528,8 +529,9 @@ def predict(
     dataset split.
 
     Prints each instance (keypoints, score, T_cam_obj with t in mm) and the per-stage timings, and writes
-    them as JSON (default: IMAGE with the suffix .kppaf.json). With --dataset (BOP or YCB-Video root, each
-    frame's own K): writes a BOP results CSV (default: RUN_DIR/kppaf_DATASET-SPLIT.csv).
+    them as JSON (default: IMAGE's name with the suffix .kppaf.json, in the current folder, never beside the
+    image). With --dataset (BOP or YCB-Video root, each frame's own K): writes a BOP results CSV (default:
+    RUN_DIR/kppaf_DATASET-SPLIT.csv).
 
     Args:
         image: RGB image (PNG, JPEG...).
@@ -573,11 +575,37 @@ def predict(
         else:
             print(f"  [{n}] obj {inst.obj_id}: {found} keypoints, no pose")
     print("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in pred.timings_ms.items()))
-    out = out or image.with_name(image.name + ".kppaf.json")
+    # The current folder, not the image's: a dataset's folders hold its frames only.
+    where = "" if out is not None else " (the current folder; --out FILE to choose)"
+    out = Path(out) if out is not None else Path.cwd() / (image.name + ".kppaf.json")
     doc = {"image": str(image), "K": Km.tolist(), **pred.to_dict()}
     atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {out.resolve()}{where}")
+    if not any(i.has_pose for i in pred.instances):
+        print(_no_pose_hint(f"in {image}", predictor.decode_cfg, checkpoint, grouped=len(pred.instances)),
+              file=sys.stderr)
     return 0
+
+
+def _no_pose_hint(what: str, decode_cfg: DecodeConfig, checkpoint: Path, *, dataset: Path | None = None,
+                  grouped: int = 0) -> str:
+    """What ``predict`` and ``eval`` say when no pose at all was estimated: the checks that find why."""
+    knobs = knob_values(decode_cfg)
+    threshold = knobs["peak_threshold"]
+    run = checkpoint if Path(checkpoint).is_dir() else "RUN"
+    lines = [f"warning: no pose was estimated {what}. Checks:"]
+    if grouped:
+        lines.append(f"  - {grouped} instance(s) were grouped from the maps but PnP gave none a pose: a larger "
+                     f"--ransac-threshold-px (now {knobs['ransac_threshold_px']:g}) keeps more inliers")
+    if threshold > 0.01:
+        lines.append(f"  - a lower peak threshold, e.g. --peak-threshold {max(threshold / 2, 0.01):g} (now "
+                     f"{threshold:g}): an under-trained network's heatmaps may peak below it")
+    lines += [
+        f"  - the network's heatmaps, PAFs and peaks on the frames: kppaf inspect --dataset "
+        f"{dataset if dataset is not None else 'DIR'} --checkpoint {checkpoint}",
+        f"  - more training: kppaf train --out {run} --resume --extend-to STEPS",
+    ]
+    return "\n".join(lines)
 
 
 def _predict_dataset(dataset: Path, *, checkpoint: Path, out: Path | None, device: str, decode: "DecodeOptions",
@@ -618,6 +646,9 @@ def _predict_dataset(dataset: Path, *, checkpoint: Path, out: Path | None, devic
         out = ckpt.resolve(checkpoint).parent / name
     write_results_csv(out, rows)
     print(f"{dataset} split {split}: {n} frames, {len(rows)} poses; wrote {out}")
+    if not rows:
+        print(_no_pose_hint(f"on any of the {n} frames of {dataset} split {split}", predictor.decode_cfg,
+                            checkpoint, dataset=dataset), file=sys.stderr)
     return 0
 
 
@@ -700,6 +731,10 @@ def eval_(
              zip(ckpt.load(checkpoint).keypoint_sets, [o.obj_id for o in predictor.objects])}
     result = evaluate_frames(predictor, frames, ds, convention=convention, progress=True, vsd=vsd,
                              min_visib=min_visib)
+    no_pose = None
+    if not result.estimates:
+        no_pose = _no_pose_hint(f"on any of the {len(frames)} frames of {dataset} split {split}",
+                                predictor.decode_cfg, checkpoint, dataset=dataset)
     tables = {"paf": result.table()}
     if heatmaps_only:
         predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, mode="heatmaps")
@@ -712,6 +747,8 @@ def eval_(
     print(f"{len(frames)} frames, median {sorted(ms)[len(ms) // 2]:.1f} ms per image")
     for kind, path in paths.items():
         print(f"wrote {kind}: {path}")
+    if no_pose is not None:
+        print(no_pose, file=sys.stderr)
     return 0
 
 

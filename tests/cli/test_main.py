@@ -361,3 +361,60 @@ def test_the_shipped_synthetic_model_is_scored_on_the_real_frames(tmp_path):
         assert table[key]["n"] == 2 and 0.0 <= table[key]["det"] <= 100.0
     for name in ("002_master_chef_can", "004_sugar_box", "009_gelatin_box", "010_potted_meat_can"):
         assert f"| {name} |" in result.stdout
+
+
+DEMO_BOX = REPO / "keypoint_sets" / "demo_models" / "box.pt"
+
+
+def test_predict_writes_into_the_current_folder_and_says_where(tmp_path):
+    """Issue 17 item 12: the JSON went beside the image, into the dataset's folders."""
+    from dataset_factory import write_tiny_bop
+
+    write_tiny_bop(tmp_path / "bop")
+    image = next((tmp_path / "bop" / "test").glob("*/rgb/*.png"))
+    before = sorted(p.name for p in image.parent.iterdir())
+    here = tmp_path / "here"
+    here.mkdir()
+    result = kppaf("predict", image, "--checkpoint", DEMO_BOX, "--K", "600", "600", "320", "240", cwd=here)
+    assert result.returncode == 0, result.stderr
+    written = here / (image.name + ".kppaf.json")
+    assert json.loads(written.read_text())["image"] == str(image)
+    assert f"wrote {written} (the current folder; --out FILE to choose)" in result.stdout
+    assert sorted(p.name for p in image.parent.iterdir()) == before
+    # --out still names any file, the image's folder included when asked.
+    asked = image.parent / "asked.json"
+    result = kppaf("predict", image, "--checkpoint", DEMO_BOX, "--K", "600", "600", "320", "240", "--out", asked,
+                   cwd=here)
+    assert result.returncode == 0 and asked.is_file() and f"wrote {asked}\n" in result.stdout
+
+
+def test_no_pose_at_all_is_said_with_the_checks(tmp_path):
+    """Issue 17 item 13: predict and eval say when no pose was estimated at all, and what to check."""
+    from dataset_factory import write_tiny_bop
+
+    write_tiny_bop(tmp_path / "bop")
+    image = next((tmp_path / "bop" / "test").glob("*/rgb/*.png"))
+    none = ("--peak-threshold", "0.99")  # no heatmap of the demo model peaks above it: no keypoint, no pose
+
+    def checks(stderr: str, dataset: str) -> None:
+        assert "Traceback" not in stderr
+        assert "--peak-threshold 0.495 (now 0.99)" in stderr
+        assert f"kppaf inspect --dataset {dataset} --checkpoint {DEMO_BOX}" in stderr
+        assert "kppaf train --out RUN --resume --extend-to STEPS" in stderr
+
+    result = kppaf("predict", image, "--checkpoint", DEMO_BOX, "--K", "600", "600", "320", "240", *none,
+                   "--out", tmp_path / "p.json")
+    assert result.returncode == 0, result.stderr
+    assert f"warning: no pose was estimated in {image}. Checks:" in result.stderr
+    checks(result.stderr, "DIR")
+    result = kppaf("predict", "--dataset", tmp_path / "bop", "--checkpoint", DEMO_BOX, *none, "--max-frames", "2",
+                   "--out", tmp_path / "p.csv")
+    assert result.returncode == 0, result.stderr
+    assert f"no pose was estimated on any of the 2 frames of {tmp_path / 'bop'} split test" in result.stderr
+    checks(result.stderr, str(tmp_path / "bop"))
+    result = kppaf("eval", "--dataset", tmp_path / "bop", "--checkpoint", DEMO_BOX, *none, "--max-frames", "2",
+                   "--no-vsd", "--out", tmp_path / "eval")
+    assert result.returncode == 0, result.stderr
+    assert f"no pose was estimated on any of the 2 frames of {tmp_path / 'bop'} split test" in result.stderr
+    checks(result.stderr, str(tmp_path / "bop"))
+    assert (tmp_path / "eval" / "results.md").is_file()  # the table of zeros is still written
