@@ -18,6 +18,7 @@ import tyro
 from tyro.conf import Positional, arg
 
 from kppaf_core import __version__
+from kppaf_core.cli.demo import DEMO_MIN_VISIB, DEMO_TEST_FRAMES, DEMO_TEST_SEED
 from kppaf_core.config import (
     DECODE_KNOBS,
     DataConfig,
@@ -729,8 +730,8 @@ def eval_(
         raise ValueError(f"{dataset} split {split!r}: no frame shows obj_ids {sorted(obj_ids)}")
     names = {ks_oid: ks.object.name for ks, ks_oid in
              zip(ckpt.load(checkpoint).keypoint_sets, [o.obj_id for o in predictor.objects])}
-    result = evaluate_frames(predictor, frames, ds, convention=convention, progress=True, vsd=vsd,
-                             min_visib=min_visib)
+    result = evaluate_frames(predictor, frames, ds, convention=convention, vsd=vsd, min_visib=min_visib,
+                             progress="paf decoder" if heatmaps_only else True)
     no_pose = None
     if not result.estimates:
         no_pose = _no_pose_hint(f"on any of the {len(frames)} frames of {dataset} split {split}",
@@ -738,8 +739,8 @@ def eval_(
     tables = {"paf": result.table()}
     if heatmaps_only:
         predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, mode="heatmaps")
-        tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention, progress=True,
-                                             min_visib=min_visib).table()
+        tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention,
+                                             progress="heatmaps-only decoder", min_visib=min_visib).table()
     out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
     paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
     print(format_table(tables, names))
@@ -802,7 +803,7 @@ def demo(
     no_serve: bool = False,
     port: int = 8000,
     host: str = "127.0.0.1",
-    frames: int = 36,
+    frames: int = DEMO_TEST_FRAMES,
     device: str = "cpu",
 ) -> int:
     """The demo: render a held-out synthetic test set of the three demo objects (if absent), run the shipped
@@ -815,24 +816,24 @@ def demo(
         no_serve: Stop after writing the results (no server).
         port: Port of the inspection page (0: any free port).
         host: Address to bind; 127.0.0.1 keeps it on this machine.
-        frames: Test frames to render and evaluate.
+        frames: Test frames to render and evaluate (the first of the same held-out set each time); the
+            README's table of the demo models is of 150 (--frames 150).
         device: cpu, cuda or cuda:N.
     """
     import html
 
-    from kppaf_core.cli.demo import run_demo
+    from kppaf_core.cli.demo import readme_comparison, run_demo
     from kppaf_core.evaluation.evaluate import format_table
     from kppaf_core.atomic import atomic_write_text
 
     res = run_demo(out, frames=frames, device=device, progress=True)
     tables = {"paf": {str(k): v for k, v in res["table"].items()}}
     text = format_table(tables, res["names"]).split("\n\nBOP")[0].rstrip() + "\n"
-    from kppaf_core.cli.demo import DEMO_MIN_VISIB
-
     left = ", ".join(f"{res['names'][k]} {v}" for k, v in res["left_out"].items())
     text += (f"\nScored: the instances at least {DEMO_MIN_VISIB:.0%} visible (BOP 2019's test targets); "
              f"annotated instances less visible, left out: {left}.\n")
-    print(f"demo test set: {res['dataset']} ({frames} frames, seed 1000, never seen in training)")
+    text += f"\n{readme_comparison(res['frames'])}\n"
+    print(f"demo test set: {res['dataset']} ({res['frames']} frames, seed {DEMO_TEST_SEED}, never seen in training)")
     print(text)
     atomic_write_text(out / "results.md", text)
     rows = "".join(f'<figure><img src="overlays/{p.name}" width="480"><figcaption>{html.escape(p.stem)}'

@@ -217,16 +217,23 @@ def _vsd(model: ObjectModel, est, gt, K: np.ndarray, depth_test_mm: np.ndarray |
     return tuple(float(v) for v in errors)
 
 
-def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool, vsd: bool,
+PROGRESS_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed} elapsed, ETA {remaining}, {rate_noinv_fmt}]"
+"""The evaluation progress bar (on standard error): frames per second even below one a second (tqdm's own
+format turns to seconds per frame there), and the time left."""
+
+
+def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool | str, vsd: bool,
                   min_visib: float) -> EvalResult:
     """Score every frame's estimates: ``estimate(frame) -> (instances, time_s, image_width, timings_ms)``
-    (``image_width`` or ``timings_ms`` None when unknown). The one loop of both evaluation paths."""
+    (``image_width`` or ``timings_ms`` None when unknown). The one loop of both evaluation paths.
+    ``progress``: show a progress bar; a string names it (e.g. the model's object)."""
     result = EvalResult(models=models)
     iterator = frames
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(frames, unit="frame", dynamic_ncols=True)
+        iterator = tqdm(frames, desc=progress if isinstance(progress, str) else None, unit="frame",
+                        bar_format=PROGRESS_FORMAT, dynamic_ncols=True)
     no_depth = 0
     for frame in iterator:
         instances, time_s, width, timings = estimate(frame)
@@ -246,9 +253,10 @@ def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool, v
 
 
 def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
-                    progress: bool = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
+                    progress: bool | str = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
     """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
-    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth."""
+    ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth.
+    ``progress``: a progress bar on standard error (frames/s, time left); a string is its label."""
     obj_ids = [o.obj_id for o in predictor.objects]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
                            symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
@@ -272,7 +280,7 @@ def instances_from_results(rows: Sequence) -> tuple[list, float]:
 
 
 def evaluate_results(results: Sequence, frames: Sequence, dataset, *, obj_ids: Iterable[int] | None = None,
-                     convention: Convention = "keypoints", progress: bool = False, vsd: bool = False,
+                     convention: Convention = "keypoints", progress: bool | str = False, vsd: bool = False,
                      min_visib: float = 0.0, where: str = "results") -> EvalResult:
     """Score another method's poses (``bop.PoseResult`` rows, e.g. ``read_results_csv``) on frames, exactly as
     ``evaluate_frames`` scores a predictor's: the same matching (of a class with n instances in a frame, the

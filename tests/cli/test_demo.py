@@ -37,10 +37,43 @@ def test_demo_no_serve_reports_its_table(tmp_path):
     # carry the split; they overwrote each other before).
     said = int(re.search(r"wrote (\d+) overlay images", result.stdout).group(1))
     assert said == len(overlays) and any("_test_" in p.name for p in overlays)
-    # A second run reuses the test set it built.
+    # Issue 17 item 8: a progress bar per model while it evaluates (on stderr: frames/s and the time left), and
+    # it says which README table its numbers compare with.
+    bars = result.stderr.replace("\r", "\n")
+    for n, name in enumerate(("demo_box", "demo_can", "demo_bowl"), 1):
+        assert re.search(rf"^{name} \(model {n}/3\): 100%\|.*\| (\d+)/\1 \[.* elapsed, ETA .*, +[\d.]+frame/s\]$", bars,
+                         re.M), bars
+    assert ("These are 6 test frames; the README's table of the demo models (section 'Synthetic data and the demo "
+            "models') is of 150, so the numbers differ. To compare with it: kppaf demo --no-serve --frames 150"
+            in " ".join(result.stdout.split()))
+    assert "kppaf demo --no-serve --frames 150" in (out / "results.md").read_text()
+    # A second run reuses the test set it built; one with fewer frames scores only those.
     again = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "demo", "--no-serve", "--out", str(out),
-                            "--frames", "6"], capture_output=True, text=True, env=ENV, timeout=900)
+                            "--frames", "3"], capture_output=True, text=True, env=ENV, timeout=900)
     assert again.returncode == 0 and "| demo_box |" in again.stdout
+    assert "(3 frames, seed 1000" in again.stdout and "These are 3 test frames" in again.stdout
+
+    def scored(stdout: str) -> int:
+        return sum(int(n) for n in re.findall(r"^\| demo_\w+ \|.* \| (\d+) \|$", stdout, re.M))
+
+    assert 0 < scored(again.stdout) < scored(result.stdout)
+    assert "synth: 100%|" in again.stderr.replace("\r", "\n") and "3/3" in again.stderr
+
+
+def test_the_readme_table_and_the_demo_name_the_same_frames():
+    """The README's demo table says which command made it; the demo compares with that number of frames."""
+    from conftest import REPO
+
+    from kppaf_core.cli.demo import DEMO_TEST_FRAMES, README_TABLE_FRAMES, readme_comparison
+
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert f"from `kppaf demo --no-serve --frames {README_TABLE_FRAMES}`" in readme
+    assert f"the default `kppaf demo` scores the first {DEMO_TEST_FRAMES} of these frames" in readme
+    assert "compare with that table" in readme_comparison(README_TABLE_FRAMES)
+    help_text = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "demo", "--help"], capture_output=True,
+                               text=True, env={**ENV, "COLUMNS": "200"}, timeout=120).stdout
+    flat = " ".join(help_text.replace("\u2502", " ").split())
+    assert f"(--frames {README_TABLE_FRAMES})" in flat and f"(default: {DEMO_TEST_FRAMES})" in flat
 
 
 def test_demo_serves_its_results_on_localhost_only(tmp_path):

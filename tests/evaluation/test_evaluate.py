@@ -358,3 +358,18 @@ def test_the_results_reader_refuses_an_object_the_dataset_has_no_model_for(tiny,
                                            r"obj_id 7 \(its objects: \[1, 2\]\)"):
         read_results_csv(path, obj_ids=ds.obj_ids())
     assert len(read_results_csv(path)) == 2
+
+
+def test_the_progress_bar_names_its_run_and_shows_frames_per_second_and_time_left(tiny, capsys):
+    """Issue 17 item 8 (the demo was silent for minutes): tqdm's own format turns to seconds per frame below one
+    frame a second, which a slow CPU evaluation always is; the bar keeps frames/s and the ETA."""
+    from tqdm import tqdm
+
+    from kppaf_core.evaluation.evaluate import PROGRESS_FORMAT, evaluate_results
+
+    slow = tqdm.format_meter(3, 36, 10.0, prefix="demo_box", unit="frame", bar_format=PROGRESS_FORMAT)
+    assert slow.startswith("demo_box:   8%|") and slow.endswith("3/36 [00:10 elapsed, ETA 01:50,  0.30frame/s]")
+    ds, frames = tiny
+    evaluate_results([], frames, ds, obj_ids=[1], progress="results of nothing")
+    err = capsys.readouterr().err.replace("\r", "\n")
+    assert "results of nothing: 100%|" in err and f"| {len(frames)}/{len(frames)} [" in err and "frame/s]" in err
