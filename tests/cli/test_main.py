@@ -70,6 +70,22 @@ def test_readme_main_job_runs(tmp_path):
         proc.wait(timeout=30)
 
 
+def test_readme_says_how_to_get_the_cpu_build_of_the_pinned_torch():
+    """Issue 17 item 16: from plain PyPI, the set-up's torch pin is the CUDA build; the README names PyTorch's CPU
+    wheel index for the same pin, and .ci/run takes it the same way. The set-up command itself needs no host
+    beyond the package registries."""
+    setup = readme_blocks()[0]
+    pin = re.search(r"pip install (torch==[\d.]+) ", setup).group(1)
+    assert "download.pytorch.org" not in setup
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert f"`.venv/bin/pip install {pin} --index-url https://download.pytorch.org/whl/cpu` as the second step" in readme
+    assert "From plain PyPI the same command installs the CUDA build" in readme
+    ci = (REPO / ".ci" / "run").read_text()
+    assert f'.venv/bin/pip install --quiet {pin} --index-url "$KPPAF_TORCH_INDEX_URL"' in ci
+    assert f".venv/bin/pip install --quiet {pin}\n" in ci
+    assert "KPPAF_TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in readme + " ".join(ci.split())
+
+
 def test_readme_test_command_is_what_ci_runs():
     test_command = readme_blocks()[1].strip()
     assert test_command in (REPO / ".ci" / "run").read_text()
