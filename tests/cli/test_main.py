@@ -33,6 +33,79 @@ def test_every_subcommand_has_help(command):
     assert f"usage: kppaf {command}" in result.stdout
 
 
+def help_options(*args: str) -> dict[str, str]:
+    """The options of a --help, each as its first flag -> its whole entry on one line (tyro's boxes undone)."""
+    result = subprocess.run([sys.executable, "-m", "kppaf_core.cli", *args, "--help"], capture_output=True,
+                            text=True, timeout=300, env={**os.environ, "COLUMNS": "100"})
+    assert result.returncode == 0, result.stderr
+    entries, current = [], None
+    for line in result.stdout.splitlines():
+        text = line.replace("\u2502", " ").strip()
+        # An entry starts in the box's first column; its wrapped lines are indented.
+        if re.match(r"^\u2502 (-\w|--[\w.-]+|[A-Z_]+\s{2,}|[A-Z_]+\s*\u2502?$)", line.rstrip()):
+            if current:
+                entries.append(current)
+            current = text
+        elif current is not None and text and not text.startswith(("\u2570", "\u256d", "\u2500")):
+            current += " " + text
+        elif current is not None:
+            entries.append(current)
+            current = None
+    entries.append(current) if current else None
+    return {e.split()[0].rstrip(","): " ".join(e.split()) for e in entries}
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_help_says_each_default_once_in_plain_words(command):
+    """Issue 17 item 15: no "(default: the mesh ...). (default: None)", no "(default: )" of an empty tuple, no
+    Sphinx markup, no --no-no-FLAG; an option whose None or empty default means something says what."""
+    options = help_options(command)
+    assert len(options) > 1
+    for flag, entry in options.items():
+        assert len(re.findall("default", entry, re.I)) <= 1, entry
+        assert "(default: )" not in entry and "--no-no-" not in entry, entry
+        assert "``" not in entry and not re.search(r":(meth|func|class|attr):", entry), entry
+
+
+def test_help_of_the_options_the_issue_names():
+    demo = help_options("demo")
+    assert "--no-serve" in demo and "--no-no-serve" not in " ".join(demo.values())
+    predict = help_options("predict")
+    from kppaf_core.cli.main import DecodeOptions
+
+    for command in ("predict", "eval", "slim"):  # None: the checkpoint's stored decoder setting
+        options = predict if command == "predict" else help_options(command)
+        for name in DecodeOptions.__dataclass_fields__:
+            flag = "--reproj-threshold" if name == "ransac_threshold_px" else "--" + name.replace("_", "-")
+            assert options[flag].endswith("(default: None, the model's own setting, stored in its checkpoint)")
+    assert predict["--out"].endswith("(default: IMAGE's name + .kppaf.json in the current folder; with --dataset, "
+                                     "RUN_DIR/kppaf_DATASET-SPLIT.csv)")
+    assert predict["IMAGE"].endswith("(required without --dataset)")
+    train = help_options("train")
+    assert train["--dataset"].endswith("(required for a new run; --resume takes the run's own)")
+    assert train["--keypoints"].endswith("(required for a new run, unless --init)")
+    assert "to_dict()" in subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--help"],
+                                         capture_output=True, text=True, timeout=300).stdout
+    assert help_options("fps")["--name"].endswith("(default: the mesh file's stem, or its folder's name for generic "
+                                                  "stems)")
+    assert help_options("synth")["--render.distractor-meshes"].endswith("(default: none, the primitive shapes only)")
+    assert help_options("bench")["--only"].endswith("(default: all)")
+
+
+def test_the_three_stride_options_must_be_the_networks(tmp_path):
+    """--labels.stride, --decode.peaks.stride and --decode.group.stride are one number: the network's (8)."""
+    from dataset_factory import write_tiny_bop
+
+    write_tiny_bop(tmp_path / "bop", splits={"train": (1,)})
+    for option in ("--labels.stride", "--decode.peaks.stride", "--decode.group.stride"):
+        result = kppaf("train", "--dataset", tmp_path / "bop", "--keypoints", REPO / "keypoint_sets" / "box.json",
+                       "--obj-id", "1", "--out", tmp_path / "run", option, "4")
+        assert result.returncode == 2, result.stderr
+        assert "Traceback" not in result.stderr and not (tmp_path / "run").exists()
+        assert "error: the network's output stride is 8, and the labels and the decoder must use it: " in result.stderr
+        assert f"{option} 4" in result.stderr and "(give all three as 8, or leave them out)" in result.stderr
+
+
 def test_top_level_help_lists_the_subcommands():
     result = kppaf("--help")
     assert result.returncode == 0
