@@ -462,7 +462,8 @@ class DataConfig:
     input_hw: tuple[int, int] = _num((240, 320), 1, MAX_INPUT_SIDE, integer=True)
     """Network input height and width in pixels (multiples of the stride)."""
     augment: bool = True
-    """Random scale, rotation, translation and colour jitter on training frames."""
+    """Random scale, rotation, translation and colour jitter on training frames (and the camera effects
+    below where they are on)."""
     scale_range: tuple[float, float] = _num((0.8, 1.25), 0.0, None, lo_open=True, pair=True)
     """Random zoom factor range."""
     rotate_deg: float = _num(25.0, 0.0, 180.0)
@@ -475,6 +476,16 @@ class DataConfig:
     """Colour jitter: largest relative contrast change."""
     saturation: float = _num(0.3, 0.0, 1.0)
     """Colour jitter: largest relative saturation change."""
+    hue_deg: float = _num(0.0, 0.0, 180.0)
+    """Colour jitter: largest hue rotation in degrees (0: off)."""
+    channel_gain: float = _num(0.0, 0.0, 1.0)
+    """Largest relative gain of each colour channel on its own, a white-balance error (0: off)."""
+    blur_fraction: float = _num(0.0, 0.0, 1.0)
+    """Fraction of training frames blurred (Gaussian, defocus-like) after the warp (0: off)."""
+    blur_sigma_px: float = _num(1.5, 0.0, 20.0, lo_open=True)
+    """Largest Gaussian blur sigma in network-input pixels (drawn uniformly from a third of it)."""
+    noise_std: float = _num(0.0, 0.0, 1.0)
+    """Largest standard deviation of added Gaussian sensor noise, in [0, 1] intensity (0: off)."""
     min_visib_fract: float = _num(0.0, 0.0, 1.0)
     """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
 

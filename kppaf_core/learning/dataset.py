@@ -101,6 +101,37 @@ def colour_jitter(img: np.ndarray, rng: np.random.Generator, cfg: DataConfig) ->
     return np.clip(img, 0, 1)
 
 
+def rotate_hue(img: np.ndarray, degrees: float) -> np.ndarray:
+    """``(..., 3)`` RGB turned about the grey axis by ``degrees``: grey stays, each pixel keeps its mean and
+    its distance from grey (120 degrees turns red into green, green into blue)."""
+    a = math.radians(degrees)
+    axis = np.full(3, 1 / math.sqrt(3))
+    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = math.cos(a) * np.eye(3) + math.sin(a) * cross + (1 - math.cos(a)) * np.outer(axis, axis)  # Rodrigues
+    return (img @ R.T.astype(np.float32)).astype(np.float32)
+
+
+def camera_effects(img: np.ndarray, rng: np.random.Generator, cfg: DataConfig) -> np.ndarray:
+    """Hue rotation, per-channel gain, Gaussian blur and sensor noise on ``(H, W, 3) float32`` in [0, 1],
+    each where ``cfg`` turns it on: the real camera's look that renders lack. Draws from ``rng`` only for the
+    effects that are on, so that runs without them see the same augmentation as before they existed."""
+    import cv2
+
+    if not (cfg.hue_deg > 0 or cfg.channel_gain > 0 or cfg.blur_fraction > 0 or cfg.noise_std > 0):
+        return img
+    if cfg.hue_deg > 0:
+        img = rotate_hue(img, rng.uniform(-cfg.hue_deg, cfg.hue_deg))
+    if cfg.channel_gain > 0:
+        img = img * (1 + rng.uniform(-cfg.channel_gain, cfg.channel_gain, size=3)).astype(np.float32)
+    if cfg.blur_fraction > 0 and rng.random() < cfg.blur_fraction:
+        sigma = rng.uniform(cfg.blur_sigma_px / 3, cfg.blur_sigma_px)
+        img = cv2.GaussianBlur(np.ascontiguousarray(img, np.float32), (0, 0), sigma)
+    if cfg.noise_std > 0:
+        std = rng.uniform(0, cfg.noise_std)
+        img = img + rng.normal(0, std, size=img.shape).astype(np.float32)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
 def frame_keypoints(frame: "Frame", spec: ObjectSpec, *, R_aug_cam: np.ndarray | None = None,  # noqa: F821
                     min_visib_fract: float = 0.0) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """Projected keypoints of every instance of ``spec`` in a frame, from the canonical poses.
@@ -183,6 +214,7 @@ class PoseDataset:
         img = img.astype(np.float32) / 255.0
         if self.train and self.data.augment:
             img = colour_jitter(img, rng, self.data)
+            img = camera_effects(img, rng, self.data)
         per_class = []
         depth = None
         for spec in self.objects:
