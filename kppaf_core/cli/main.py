@@ -1040,7 +1040,8 @@ def _author_outcome(app, keypoints: Path | None) -> int:
 
 
 def slim(
-    checkpoint: Annotated[Positional[tuple[Path, ...]], arg(metavar="RUN", help_behavior_hint="(required: one or more)")],
+    checkpoint: Annotated[Positional[tuple[Path, ...]],
+                          arg(metavar="RUN", help_behavior_hint="(required: one or more)")],
     /,
     *,
     out: Path,
@@ -1079,8 +1080,8 @@ def slim(
     return 0
 
 
-def schema(*, out: Annotated[Path, _shown("the repository's keypoint_sets/schema.json")] = REPO_KEYPOINT_SETS / "schema.json",
-           check: Annotated[bool, FlagCreatePairsOff] = False) -> int:
+def schema(*, out: Annotated[Path, _shown("the repository's keypoint_sets/schema.json")] = REPO_KEYPOINT_SETS
+           / "schema.json", check: Annotated[bool, FlagCreatePairsOff] = False) -> int:
     """Write the keypoint-set JSON Schema (or, with --check, fail if the file is out of date).
 
     Args:

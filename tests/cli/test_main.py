@@ -151,7 +151,8 @@ def test_readme_says_how_to_get_the_cpu_build_of_the_pinned_torch():
     pin = re.search(r"pip install (torch==[\d.]+) ", setup).group(1)
     assert "download.pytorch.org" not in setup
     readme = " ".join((REPO / "README.md").read_text().split())
-    assert f"`.venv/bin/pip install {pin} --index-url https://download.pytorch.org/whl/cpu` as the second step" in readme
+    cpu = f"`.venv/bin/pip install {pin} --index-url https://download.pytorch.org/whl/cpu`"
+    assert f"{cpu} as the second step" in readme
     assert "From plain PyPI the same command installs the CUDA build" in readme
     ci = (REPO / ".ci" / "run").read_text()
     assert f'.venv/bin/pip install --quiet {pin} --index-url "$KPPAF_TORCH_INDEX_URL"' in ci
