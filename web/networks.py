@@ -42,22 +42,30 @@ class Net:
 
 
 def load_net(path: Path, device: str) -> Net:
-    """A checkpoint's predictor and names; ``ValueError`` / ``FileNotFoundError`` name the file in one line."""
+    """A checkpoint's (or an exported ``.onnx`` model's) predictor and names; ``ValueError`` /
+    ``FileNotFoundError`` name the file in one line."""
     from kppaf_core.inference.predict import Predictor
     from kppaf_core.learning import checkpoint as ckpt
 
+    path = Path(path)
     try:
-        c = ckpt.load(path)  # FileNotFoundError / ValueError name the file
+        if path.suffix.lower() == ".onnx":
+            predictor = Predictor.from_onnx(path, device=device)  # its metadata has the names
+            source = predictor.backend.info.source
+            trained_on = (str(source["dataset"]), str(source["train_split"])) if source.get("dataset") else None
+        else:
+            c = ckpt.load(path)  # FileNotFoundError / ValueError name the file
+            predictor = Predictor.from_checkpoint(path, device=device)
+            cfg = getattr(c, "config", None)
+            trained_on = (str(cfg.dataset), str(cfg.train_split)) if getattr(cfg, "dataset", None) else None
     except ValueError as err:
         first = str(err).splitlines()[0] if str(err) else repr(err)
         if len(first) > 160 and ". " in first:  # torch's unpickling errors run on for paragraphs
             first = first[: first.index(". ") + 1] + ")"
         raise ValueError(first) from None
-    predictor = Predictor.from_checkpoint(path, device=device)
-    names = {o.obj_id: ks.object.name for o, ks in zip(predictor.objects, c.keypoint_sets)}
-    kp_names = {o.obj_id: [k.name for k in ks.keypoints] for o, ks in zip(predictor.objects, c.keypoint_sets)}
-    cfg = getattr(c, "config", None)
-    trained_on = (str(cfg.dataset), str(cfg.train_split)) if getattr(cfg, "dataset", None) else None
+    sets = predictor.keypoint_sets
+    names = {o.obj_id: ks.object.name for o, ks in zip(predictor.objects, sets)}
+    kp_names = {o.obj_id: [k.name for k in ks.keypoints] for o, ks in zip(predictor.objects, sets)}
     return Net(path.name if path.suffix else str(path), predictor, names, kp_names, trained_on)
 
 
@@ -65,7 +73,7 @@ class Networks:
     """The checkpoints of a session (possibly none) and their cached output. Thread-safe.
 
     Args:
-        checkpoints: run folders or checkpoint files; each predicts its objects (no object in two).
+        checkpoints: run folders, checkpoint files or ``.onnx`` models; each predicts its objects (no object in two).
         device: torch device.
         cache: keep each frame's maps (off: every request runs the networks).
         cache_bytes: most bytes of maps kept.

@@ -583,7 +583,7 @@ def predict(
 
     Args:
         image: RGB image (PNG, JPEG...).
-        checkpoint: Run folder or checkpoint file.
+        checkpoint: Run folder, checkpoint file, or .onnx model of kppaf export-model (run by ONNX Runtime).
         K: Intrinsics of the image: fx fy cx cy, or the 9 numbers of the 3x3 matrix row-major.
         out: JSON file to write (a CSV with --dataset).
         device: cpu, cuda or cuda:N.
@@ -610,7 +610,7 @@ def predict(
     bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ValueError(f"{image}: cannot be read as an image")
-    predictor = Predictor.from_checkpoint(checkpoint, device=device)
+    predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
     print(f"{image}: {len(pred.instances)} instance(s)")
@@ -669,7 +669,7 @@ def _predict_dataset(dataset: Path, *, checkpoint: Path, out: Path | None, devic
 
     ds = open_dataset(dataset, layout=layout)
     split = split or ds.default_split
-    predictor = Predictor.from_checkpoint(checkpoint, device=device)
+    predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     obj_ids = {o.obj_id for o in predictor.objects}
     rows, n = [], 0
@@ -734,7 +734,7 @@ def eval_(
 
     Args:
         dataset: Dataset root: BOP, or YCB-Video's original layout (data/NNNN/NNNNNN-meta.mat ...).
-        checkpoint: Run folder or checkpoint file (or give --results).
+        checkpoint: Run folder, checkpoint file, or .onnx model of kppaf export-model (or give --results).
         results: A BOP results CSV of any method to score instead of a checkpoint.
         split: Split to evaluate (YCB-Video: an image set).
         out: Output folder.
@@ -767,7 +767,7 @@ def eval_(
         return _eval_results(ds, results, split=split, out=out, max_frames=max_frames, convention=convention,
                              vsd=vsd, min_visib=min_visib)
     convention = convention or "keypoints"
-    predictor = Predictor.from_checkpoint(checkpoint, device=device)
+    predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     obj_ids = {o.obj_id for o in predictor.objects}
     frames = [f for f in ds.frames(split) if any(i.obj_id in obj_ids for i in f.instances)]
@@ -775,8 +775,7 @@ def eval_(
         frames = frames[:max_frames]
     if not frames:
         raise ValueError(f"{dataset} split {split!r}: no frame shows obj_ids {sorted(obj_ids)}")
-    names = {ks_oid: ks.object.name for ks, ks_oid in
-             zip(ckpt.load(checkpoint).keypoint_sets, [o.obj_id for o in predictor.objects])}
+    names = {o.obj_id: ks.object.name for ks, o in zip(predictor.keypoint_sets, predictor.objects)}
     result = evaluate_frames(predictor, frames, ds, convention=convention, vsd=vsd, min_visib=min_visib,
                              progress="paf decoder" if heatmaps_only else True)
     no_pose = None
@@ -941,7 +940,8 @@ def inspect_(
 
     Args:
         dataset: Dataset root: BOP, or YCB-Video's original layout (data/NNNN/NNNNNN-meta.mat ...).
-        checkpoint: Run folder or checkpoint file; give several (one per object) to combine models.
+        checkpoint: Run folder, checkpoint file or .onnx model (kppaf export-model); give several (one per
+            object) to combine models.
         results: A BOP results CSV to inspect instead of running a network (poses only: no maps).
         split: Splits to browse (YCB-Video: image sets). Split test is limited to the frames of
             test_targets_bop19.json when the dataset has that file.
@@ -1080,6 +1080,48 @@ def slim(
     return 0
 
 
+def export_model(
+    checkpoint: Annotated[Positional[Path], arg(metavar="MODEL")],
+    /,
+    *,
+    out: Path,
+    format: Literal["onnx"] = "onnx",
+    exporter: Literal["torchscript", "dynamo"] = "torchscript",
+) -> int:
+    """Export a trained model's network as an ONNX file that predicts on its own: kppaf predict, eval and
+    inspect take it wherever they take a checkpoint, and run it with ONNX Runtime.
+
+    The graph is the network only (input: the letterboxed RGB image batch in [0, 1], (B, 3, H, W) float32;
+    outputs: the last stage's heatmaps and PAFs), with a dynamic batch and, where the network runs at other
+    sizes (checked by running the file at a second size), dynamic height and width (multiples of 8). Its
+    metadata (metadata_props key "kppaf", JSON) holds the keypoint sets, obj_ids, decoder settings, input
+    size, normalisation and stride.
+
+    Args:
+        checkpoint: Run folder or checkpoint file (.pt).
+        out: The .onnx file to write.
+        format: The export format.
+        exporter: torch's TorchScript-based exporter (seconds), or its dynamo exporter (about a minute).
+    """
+    from kppaf_core.inference.onnx_model import export_onnx
+
+    if format != "onnx":
+        raise ValueError(f"--format {format}: only onnx is supported")
+    if Path(checkpoint).suffix.lower() == ".onnx":
+        raise ValueError(f"{checkpoint}: already an ONNX model; give the checkpoint (.pt) or run folder")
+    if out.suffix.lower() != ".onnx":
+        raise ValueError(f"--out {out}: give a file name ending in .onnx (predict, eval and inspect tell ONNX "
+                         "models by it)")
+    path, info = export_onnx(checkpoint, out, exporter=exporter)
+    hw = "x".join(map(str, info.input_hw))
+    sizes = "any multiple of 8 (checked at " + ", ".join("x".join(map(str, s)) for s in info.source["checked"]["hw"]) \
+        + ")" if info.dynamic_hw else f"{hw} only (the network did not run at another size)"
+    print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB): obj_ids {list(info.obj_ids)}, input {hw}, "
+          f"input sizes: {sizes}, dynamic batch; largest difference to torch "
+          f"{info.source['checked']['max_abs_diff']:.1e}")
+    return 0
+
+
 def schema(*, out: Annotated[Path, _shown("the repository's keypoint_sets/schema.json")] = REPO_KEYPOINT_SETS
            / "schema.json", check: Annotated[bool, FlagCreatePairsOff] = False) -> int:
     """Write the keypoint-set JSON Schema (or, with --check, fail if the file is out of date).
@@ -1139,6 +1181,7 @@ COMMANDS = {
     "demo": demo,
     "inspect": inspect_,
     "slim": slim,
+    "export-model": export_model,
     "dataset": dataset,
     "schema": schema,
     "bench": bench,

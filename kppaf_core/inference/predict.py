@@ -18,6 +18,7 @@ from kppaf_core.geometry import apply_affine, cell_centre_px, invert, px_to_cell
 from kppaf_core.learning.dataset import ObjectSpec, channel_slices, letterbox
 from kppaf_core.inference.grouping import group, heatmaps_only
 from kppaf_core.inference.peaks import find_peaks
+from kppaf_core.inference.backend import LETTERBOX_FILL, TorchNetwork, to_input
 from kppaf_core.inference.pnp import solve_instances
 
 
@@ -167,15 +168,37 @@ def resample_maps(maps: np.ndarray, A_src: np.ndarray, A_dst: np.ndarray, dst_hw
 
 
 class Predictor:
-    """A trained network with its objects and decoder: ``predictor(image_rgb, K) -> Prediction``."""
+    """A trained network with its objects and decoder: ``predictor(image_rgb, K) -> Prediction``.
 
-    def __init__(self, model, objects: Sequence[ObjectSpec], *, input_hw: tuple[int, int],
-                 decode_cfg: DecodeConfig = DecodeConfig(), device: str = "cpu"):
-        self.model = model.to(device).eval()
+    ``network``: a backend (``backend.TorchNetwork``, ``onnx_model.OnnxNetwork``: any object with a ``kind``
+    and ``backend(x) -> (heatmaps, pafs)``) or a torch module, run as a ``TorchNetwork`` on ``device``. Letterboxing, scales, decoding and PnP are the same for every backend.
+    ``keypoint_sets``: the objects' keypoint sets (names of objects and keypoints), where known.
+    """
+
+    def __init__(self, network, objects: Sequence[ObjectSpec], *, input_hw: tuple[int, int],
+                 decode_cfg: DecodeConfig = DecodeConfig(), device: str = "cpu", keypoint_sets: Sequence = ()):
+        self.backend = network if hasattr(network, "kind") else TorchNetwork(network, device=device)
         self.objects = list(objects)
         self.input_hw = tuple(input_hw)
         self.decode_cfg = decode_cfg
         self.device = device
+        self.keypoint_sets = tuple(keypoint_sets)
+
+    @property
+    def model(self):
+        """The torch network (torch backend only)."""
+        if self.backend.kind != "torch":
+            raise AttributeError(f"a predictor of the {self.backend.kind} backend has no torch model")
+        return self.backend.model
+
+    @classmethod
+    def load(cls, path: Path | str, *, device: str = "cpu", decode_cfg: DecodeConfig | None = None,
+             threads: int | None = None) -> "Predictor":
+        """A ``.onnx`` file (``from_onnx``) or a run folder / checkpoint file (``from_checkpoint``).
+        ``threads``: ONNX Runtime's intra-op threads (torch's are the process's)."""
+        if Path(path).suffix.lower() == ".onnx":
+            return cls.from_onnx(path, device=device, decode_cfg=decode_cfg, threads=threads)
+        return cls.from_checkpoint(path, device=device, decode_cfg=decode_cfg)
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, *, device: str = "cpu",
@@ -188,31 +211,47 @@ class Predictor:
         ckpt.load_weights(model, c)
         objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(c.keypoint_sets, c.config.obj_ids)]
         return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
-                   decode_cfg=decode_cfg or c.config.decode)
+                   decode_cfg=decode_cfg or c.config.decode, keypoint_sets=c.keypoint_sets)
+
+    @classmethod
+    def from_onnx(cls, path: Path | str, *, device: str = "cpu", decode_cfg: DecodeConfig | None = None,
+                  threads: int | None = None) -> "Predictor":
+        """An exported ``.onnx`` file (``kppaf export-model``) run by ONNX Runtime; its metadata gives the
+        objects, the input size and the decoder."""
+        from kppaf_core.inference.onnx_model import OnnxNetwork
+
+        net = OnnxNetwork(path, device=device, threads=threads)
+        info = net.info
+        objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(info.keypoint_sets, info.obj_ids)]
+        decode_cfg = decode_cfg or info.decode
+        if decode_cfg.peaks.stride != info.stride:
+            raise ValueError(f"{path}: decode.peaks.stride {decode_cfg.peaks.stride}, the network's stride is "
+                             f"{info.stride}")
+        for scale in decode_cfg.scales:  # fail at load, not at the first image
+            hw = info.input_hw if scale == 1.0 else scaled_hw(info.input_hw, scale, info.stride)
+            info.check_input_hw(hw, f"{path} (decode scale {scale:g})")
+        return cls(net, objects, input_hw=info.input_hw, device=device, decode_cfg=decode_cfg,
+                   keypoint_sets=info.keypoint_sets)
 
     def preprocess(self, image_rgb: np.ndarray, input_hw: tuple[int, int] | None = None,
-                   ) -> tuple["torch.Tensor", np.ndarray]:  # noqa: F821
-        """``(H, W, 3) uint8`` -> input tensor ``(1, 3, Hi, Wi)`` and the image-to-input affine
-        (``input_hw``: default the predictor's)."""
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """``(H, W, 3) uint8`` -> input ``(1, 3, Hi, Wi) float32`` in ``[0, 1]`` and the image-to-input
+        affine (``input_hw``: default the predictor's)."""
         import cv2
-        import torch
 
         if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
             raise ValueError(f"image should be (H, W, 3) uint8 RGB, got {image_rgb.shape} {image_rgb.dtype}")
         hi, wi = input_hw or self.input_hw
         A = letterbox(image_rgb.shape[:2], (hi, wi))
         img = cv2.warpAffine(image_rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                             borderValue=(114, 114, 114))
-        x = torch.from_numpy(img).to(self.device).permute(2, 0, 1)[None].float() / 255.0  # (1, 3, Hi, Wi)
-        return x, A
+                             borderValue=(LETTERBOX_FILL,) * 3)
+        return to_input(img[None]), A  # (1, 3, Hi, Wi)
 
     def network(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
         """The last stage's maps for an image: ``heatmaps``, ``pafs`` (numpy), the affine, timings.
 
         With several ``decode_cfg.scales`` the maps are the mean over the scales on the grid of
         ``input_hw`` (the affine is ``input_hw``'s); ``preprocess`` and ``network`` sum over the scales."""
-        import torch
-
         stride = self.decode_cfg.peaks.stride
         A = letterbox(image_rgb.shape[:2], self.input_hw)
         hm = pf = None
@@ -222,10 +261,8 @@ class Predictor:
             t0 = time.perf_counter()
             x, A_s = self.preprocess(image_rgb, hw)
             t1 = time.perf_counter()
-            with torch.inference_mode():
-                heatmaps, pafs = self.model(x)
-                h = heatmaps[-1][0].float().cpu().numpy()  # (sum K + 1, Hm, Wm)
-                p = pafs[-1][0].float().cpu().numpy()  # (sum 2E, Hm, Wm)
+            heatmaps, pafs = self.backend(x)
+            h, p = heatmaps[0], pafs[0]  # (sum K + 1, Hm, Wm), (sum 2E, Hm, Wm)
             if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid
                 both = resample_maps(np.concatenate([h, p]), A_s, A, self.input_hw, stride)
                 h, p = both[: len(h)], both[len(h) :]
