@@ -83,6 +83,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "synth": _lazy("kppaf_core.cli.bench_render", "bench_synth_table"),
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
+    "pnp": _lazy("kppaf_core.cli.bench_pnp", "bench_pnp_first_call"),
 }
 
 

@@ -142,6 +142,19 @@ def solve_pnp(
     return PnPResult(R, t, inliers, float(err[good].mean()), int(good.sum()))
 
 
+def warm_up() -> None:
+    """Run every OpenCV path of ``solve_pnp`` once (SQPnP, AP3P- and EPnP-RANSAC, the LM refinement) on a
+    small problem, so that a prediction's first PnP costs what the later ones do: OpenCV's first calls pay for
+    lazy initialisation (measured about 5 ms against 0.7 ms warm). ``Predictor`` calls it when it loads."""
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    pts = np.array([[x, y, z] for x in (-50, 50) for y in (-40, 40) for z in (-30, 30)], float)
+    p = pts + [5.0, -8.0, 500.0]
+    uv = p[:, :2] / p[:, 2:] * 600 + [320, 240]
+    uv[3] += 40.0  # one outlier: the RANSAC path runs too
+    for method in ("sqpnp", "epnp"):
+        solve_pnp(uv, pts, K, cfg=PnPConfig(method=method))
+
+
 def solve_instances(
     instances: Sequence[Instance],
     pts_obj_mm: np.ndarray,

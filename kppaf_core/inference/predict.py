@@ -183,6 +183,9 @@ class Predictor:
         self.decode_cfg = decode_cfg
         self.device = device
         self.keypoint_sets = tuple(keypoint_sets)
+        from kppaf_core.inference.pnp import warm_up
+
+        warm_up()  # OpenCV's lazy set-up now, not in the first frame's PnP
 
     @property
     def model(self):

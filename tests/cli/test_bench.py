@@ -53,3 +53,11 @@ def test_synth_benchmark_times_table_frames_against_lambert_frames_in_one_run():
     assert entry.value > 0 and entry.baseline_value > 0
     assert entry.baseline_name == "synth_floating_lambert_frame"
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+
+
+def test_pnp_benchmark_times_a_first_call_after_warm_up_against_a_cold_one():
+    from kppaf_core.cli.bench import BENCHMARKS
+
+    entry = BENCHMARKS["pnp"](True)
+    assert entry.name == "pnp_first_call_after_warm_up" and entry.baseline_name == "pnp_first_call_cold"
+    assert 0 < entry.value < entry.baseline_value  # the cold call pays for OpenCV's import and set-up

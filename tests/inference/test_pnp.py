@@ -147,3 +147,18 @@ def test_round_trip_maps_to_pose():
 
 def test_doctests():
     assert doctest.testmod(pnp_module, raise_on_error=False).failed == 0
+
+
+def test_warm_up_runs_each_opencv_path_and_leaves_results_alone():
+    # warm_up is what Predictor runs at load so that the first frame's PnP is not the slow one (kppaf bench
+    # --only pnp measures it); it must not change what solve_pnp answers.
+    from kppaf_core.inference.pnp import solve_pnp, warm_up
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    pts = np.array([[x, y, z] for x in (-50, 50) for y in (-40, 40) for z in (-30, 30)], float)
+    p = pts + [0, 0, 500.0]
+    uv = p[:, :2] / p[:, 2:] * 600 + [320, 240]
+    before = solve_pnp(uv, pts, K)
+    warm_up()
+    after = solve_pnp(uv, pts, K)
+    np.testing.assert_array_equal(before.T_cam_obj, after.T_cam_obj)
