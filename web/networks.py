@@ -59,10 +59,7 @@ def load_net(path: Path, device: str) -> Net:
             cfg = getattr(c, "config", None)
             trained_on = (str(cfg.dataset), str(cfg.train_split)) if getattr(cfg, "dataset", None) else None
     except ValueError as err:
-        first = str(err).splitlines()[0] if str(err) else repr(err)
-        if len(first) > 160 and ". " in first:  # torch's unpickling errors run on for paragraphs
-            first = first[: first.index(". ") + 1] + ")"
-        raise ValueError(first) from None
+        raise ValueError(ckpt.one_line(err)) from None
     sets = predictor.keypoint_sets
     names = {o.obj_id: ks.object.name for o, ks in zip(predictor.objects, sets)}
     kp_names = {o.obj_id: [k.name for k in ks.keypoints] for o, ks in zip(predictor.objects, sets)}

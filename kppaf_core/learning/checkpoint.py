@@ -74,7 +74,8 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
     try:
         raw = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:
-        raise ValueError(f"{path}: not a readable kppaf checkpoint ({type(err).__name__}: {err})") from None
+        raise ValueError(f"{path}: not a readable kppaf checkpoint ({type(err).__name__}: {one_line(err)})"
+                         ) from None
     if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: not a kppaf checkpoint of format {FORMAT_VERSION}")
     _check_fields(path, raw)
@@ -91,6 +92,15 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
         raise ValueError(f"{path}: {len(sets)} keypoint sets for the {len(config.obj_ids)} obj_ids of its config")
     return Checkpoint(path=path, config=config, keypoint_sets=tuple(sets), step=int(raw["step"]),
                       epoch=int(raw["epoch"]), state=raw["state"], metrics=dict(raw.get("metrics", {})))
+
+
+def one_line(err: BaseException) -> str:
+    """An error's message on one line: its first line, cut after the first sentence when that runs long
+    (torch's unpickling errors run on for paragraphs)."""
+    first = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+    if len(first) > 160 and ". " in first:
+        first = first[: first.index(". ") + 1]
+    return first
 
 
 def _check_fields(path: Path, raw: dict) -> None:

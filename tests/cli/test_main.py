@@ -508,3 +508,92 @@ def test_no_pose_at_all_is_said_with_the_checks(tmp_path):
     assert f"no pose was estimated on any of the 2 frames of {tmp_path / 'bop'} split test" in result.stderr
     checks(result.stderr, str(tmp_path / "bop"))
     assert (tmp_path / "eval" / "results.md").is_file()  # the table of zeros is still written
+
+
+def _numbers_close(a, b) -> bool:
+    """Two JSON values equal, their floats to 1e-3 (ONNX Runtime and torch differ in float32 rounding)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_numbers_close(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_numbers_close, a, b))
+    if isinstance(a, float) and isinstance(b, (int, float)):
+        return a == b or abs(a - b) <= 1e-3 * max(1.0, abs(a)) or (a != a and b != b)
+    return a == b
+
+
+def test_predict_and_eval_of_the_exported_onnx_give_the_checkpoints_output(tmp_path):
+    """kppaf export-model, then predict (an image, a dataset) and eval on the .onnx: what the .pt gives."""
+    import csv
+
+    from kppaf_core.cli.bench_web import make_bench_dataset
+    from kppaf_core.data.bop import BopDataset
+
+    onnx_file = tmp_path / "box.onnx"
+    result = kppaf("export-model", DEMO_BOX, "--format", "onnx", "--out", onnx_file)
+    assert result.returncode == 0, result.stderr
+    assert f"wrote {onnx_file}" in result.stdout and "dynamic batch" in result.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["box.onnx"]  # no temporary file left
+    root = make_bench_dataset(tmp_path / "ds", 2)
+    split = BopDataset(root).splits()[0]
+    frame = next(iter(BopDataset(root).frames(split)))
+    K = [str(frame.K[0, 0]), str(frame.K[1, 1]), str(frame.K[0, 2]), str(frame.K[1, 2])]
+    image = root / split / f"{frame.scene_id:06d}" / "rgb" / f"{frame.im_id:06d}.png"
+    docs, csvs, tables = [], [], []
+    for n, model in enumerate((DEMO_BOX, onnx_file)):
+        result = kppaf("predict", image, "--checkpoint", model, "--K", *K, "--out", tmp_path / f"p{n}.json")
+        assert result.returncode == 0, result.stderr
+        doc = json.loads((tmp_path / f"p{n}.json").read_text())
+        assert doc.pop("timings_ms")["network"] > 0
+        docs.append(doc)
+        result = kppaf("predict", "--dataset", root, "--split", split, "--checkpoint", model,
+                       "--out", tmp_path / f"p{n}.csv")
+        assert result.returncode == 0, result.stderr
+        with open(tmp_path / f"p{n}.csv") as f:
+            csvs.append([{k: v for k, v in row.items() if k != "time"} for row in csv.DictReader(f)])
+        result = kppaf("eval", "--dataset", root, "--split", split, "--checkpoint", model, "--no-vsd",
+                       "--out", tmp_path / f"eval{n}")
+        assert result.returncode == 0, result.stderr
+        assert "| demo_box |" in result.stdout
+        tables.append(json.loads((tmp_path / f"eval{n}" / "results.json").read_text())["tables"])
+    assert any(i["R_cam_obj"] is not None for i in docs[0]["instances"])  # poses to compare
+    assert _numbers_close(docs[0], docs[1])
+    assert len(csvs[0]) == len(csvs[1]) > 0
+    for a, b in zip(csvs[0], csvs[1]):
+        assert {k: a[k] for k in ("scene_id", "im_id", "obj_id")} == {k: b[k] for k in ("scene_id", "im_id", "obj_id")}
+        for k in ("score", "R", "t"):
+            assert _numbers_close([float(v) for v in a[k].split()], [float(v) for v in b[k].split()]), k
+    assert _numbers_close(tables[0], tables[1])
+
+
+def test_export_and_onnx_errors_exit_2_with_a_line_naming_the_file(tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    def fails(result, *names: str) -> None:
+        assert result.returncode == 2, result.stdout + result.stderr
+        assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert all(name in result.stderr for name in names), result.stderr
+
+    fails(kppaf("export-model", tmp_path / "missing.pt", "--out", tmp_path / "m.onnx"), "missing.pt")
+    (tmp_path / "text.pt").write_text("not a checkpoint")
+    fails(kppaf("export-model", tmp_path / "text.pt", "--out", tmp_path / "m.onnx"), "text.pt",
+          "not a readable kppaf checkpoint")
+    fails(kppaf("export-model", DEMO_BOX, "--out", tmp_path / "text.pt" / "m.onnx"), "m.onnx", "cannot be written")
+    fails(kppaf("export-model", DEMO_BOX, "--out", tmp_path / "m.txt"), "m.txt", ".onnx")
+    assert not (tmp_path / "m.onnx").exists()
+    import cv2
+    import numpy as np
+
+    image = tmp_path / "grey.png"
+    cv2.imwrite(str(image), np.full((48, 64, 3), 128, np.uint8))
+    garbage = tmp_path / "garbage.onnx"
+    garbage.write_bytes(b"\x08\x07garbage" * 100)
+    fails(kppaf("predict", image, "--checkpoint", garbage, "--K", "600", "600", "320", "240"), "garbage.onnx",
+          "not a readable ONNX model")
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "foreign",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+    foreign = tmp_path / "foreign.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(foreign))
+    fails(kppaf("eval", "--dataset", tmp_path, "--checkpoint", foreign, "--no-vsd"), "foreign.onnx",
+          "without kppaf metadata")

@@ -702,12 +702,14 @@ def test_inspect_command_serves_the_page_on_localhost(box_root):
     (["--dataset", "{tmp}/missing"], "{tmp}/missing: not a folder"),
     (["--dataset", "{box}", "--checkpoint", "{tmp}/none.pt"], "{tmp}/none.pt: no checkpoint here"),
     (["--dataset", "{box}", "--checkpoint", "{tmp}/bad.pt"], "{tmp}/bad.pt: not a readable kppaf checkpoint"),
+    (["--dataset", "{box}", "--checkpoint", "{tmp}/bad.onnx"], "{tmp}/bad.onnx: not a readable ONNX model"),
     (["--dataset", "{box}", "--results", "{tmp}/none.csv"], "{tmp}/none.csv: file not found"),
     (["--dataset", "{box}", "--split", "nope"], "no split 'nope'"),
     (["--dataset", "{box}", "--checkpoint", "{ckpt}", "--results", "{tmp}/x.csv"], "not both"),
 ])
 def test_inspect_command_errors_are_one_line_naming_the_input(tmp_path, box_root, args, needle):
     (tmp_path / "bad.pt").write_text("not a checkpoint")
+    (tmp_path / "bad.onnx").write_text("not an ONNX model")
     subs = {"tmp": str(tmp_path), "box": str(box_root), "ckpt": str(BOX_CHECKPOINT)}
     argv = [a.format(**subs) for a in args]
     r = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "inspect", *argv, "--port", "0"],
