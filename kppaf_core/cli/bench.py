@@ -24,12 +24,19 @@ class BenchEntry:
     baseline_name: str
     baseline_value: float
     ratio: float  # baseline / value: how many times faster than the baseline
+    note: str = ""
+    """What the figure is of, in words (input sizes, the cost of each stage), printed beneath it."""
+    min_ratio: float | None = None
+    """A second target: at least this many times faster than the baseline."""
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     def meets_target(self) -> bool | None:
-        return None if self.target is None else self.value <= self.target
+        if self.target is None and self.min_ratio is None:
+            return None
+        return ((self.target is None or self.value <= self.target)
+                and (self.min_ratio is None or self.ratio >= self.min_ratio))
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
@@ -84,6 +91,8 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
     "pnp": _lazy("kppaf_core.cli.bench_pnp", "bench_pnp_first_call"),
+    "predict": _lazy("kppaf_core.cli.bench_predict", "bench_predict"),
+    "predict1": _lazy("kppaf_core.cli.bench_predict", "bench_predict_one_scale"),
 }
 
 

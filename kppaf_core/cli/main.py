@@ -1164,6 +1164,9 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
         mark = {True: " ok", False: " MISSED", None: ""}[e.meets_target()]
         print(f"{e.name:<28} {e.value:>10.3f} {e.unit:<5} {target:>8} {e.baseline_value:>10.3f} "
               f"{e.ratio:>6.1f}x {e.baseline_name}{mark}")
+        if e.note:
+            also = "" if e.min_ratio is None else f" (target also: at least {e.min_ratio:g}x the baseline's speed)"
+            print(f"    {e.note}{also}")
     if json_out is not None:
         atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2) + "\n")
         print(f"wrote {json_out}")

@@ -61,3 +61,29 @@ def test_pnp_benchmark_times_a_first_call_after_warm_up_against_a_cold_one():
     entry = BENCHMARKS["pnp"](True)
     assert entry.name == "pnp_first_call_after_warm_up" and entry.baseline_name == "pnp_first_call_cold"
     assert 0 < entry.value < entry.baseline_value  # the cold call pays for OpenCV's import and set-up
+
+
+def test_an_entry_with_a_ratio_target_misses_when_either_is_missed():
+    from kppaf_core.cli.bench import BenchEntry
+
+    def entry(value: float, ratio: float) -> BenchEntry:
+        return BenchEntry("x", value, "ms", 50.0, "b", value * ratio, ratio, min_ratio=2.0)
+
+    assert entry(40.0, 2.5).meets_target() and not entry(40.0, 1.9).meets_target()
+    assert not entry(60.0, 3.0).meets_target()
+
+
+@pytest.mark.slow  # about 15 s: renders a 640x480 frame, exports the demo box model, times both backends
+def test_the_predict_benchmark_times_onnx_runtime_against_torch_on_one_thread():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_predict import bench_predict_one_scale
+
+    assert {"predict", "predict1"} <= set(BENCHMARKS)
+    entry = bench_predict_one_scale(quick=True)
+    assert entry.name == "predict_640x480_onnx_1t_in240x320" and entry.unit == "ms"
+    assert entry.target == 50.0 and entry.min_ratio == 2.0 and entry.baseline_name == "predict_torch_eager_1t"
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert entry.ratio > 1  # ONNX Runtime beats torch eager (not a timing target: machines are noisy)
+    assert "network input 240x320 (1 pass)" in entry.note
+    for stage in ("read", "preprocess", "network", "peaks_grouping", "pnp"):
+        assert f"{stage} " in entry.note

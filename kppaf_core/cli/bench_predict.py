@@ -1,0 +1,107 @@
+"""Benchmark: the whole prediction of one object on a 640x480 image (read the PNG, letterbox, network, decode,
+PnP) with the network exported to ONNX and run by ONNX Runtime on one thread, against torch eager on one
+thread, in the same run (the calls alternate, so that the load of a shared machine falls on both alike).
+
+The shipped demo box model on a rendered 640x480 frame of its held-out test set (seed 1000). Two entries: the
+model as shipped (decode scales 1.0 and 1.5: network inputs 240x320 and 360x480, two passes), and one scale
+(240x320, one pass). Each entry's note gives the median cost of every stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from kppaf_core.cli.bench import BenchEntry
+
+STAGES = ("read", "preprocess", "network", "peaks_grouping", "pnp")
+
+
+def _one_call(predictor, image: Path, K: np.ndarray) -> tuple[float, dict[str, float], list]:
+    import cv2
+
+    t0 = time.perf_counter()
+    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+    t1 = time.perf_counter()
+    pred = predictor(rgb, K)
+    total = (time.perf_counter() - t0) * 1e3
+    return total, {"read": (t1 - t0) * 1e3, **pred.timings_ms}, pred.instances
+
+
+def _compare(a, b) -> None:
+    """The benchmark times equal work: both backends find the same instances and poses."""
+    if len(a) != len(b) or any(x.has_pose != y.has_pose for x, y in zip(a, b)):
+        raise AssertionError("torch and ONNX Runtime predict different instances on the benchmark frame")
+    for x, y in zip(a, b):
+        if x.has_pose and not np.allclose(x.t_cam_obj_mm, y.t_cam_obj_mm, atol=1e-2):
+            raise AssertionError("torch and ONNX Runtime predict different poses on the benchmark frame")
+
+
+def _stages(timings: list[dict[str, float]]) -> dict[str, float]:
+    return {s: float(np.median([t.get(s, 0.0) for t in timings])) for s in STAGES}
+
+
+def _entry(quick: bool, *, one_scale: bool) -> BenchEntry:
+    from kppaf_core.cli.bench_web import make_bench_dataset
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.inference.onnx_model import export_onnx
+    from kppaf_core.inference.predict import Predictor, scaled_hw
+
+    repeats = 5 if quick else 21
+    with tempfile.TemporaryDirectory(prefix="kppaf-bench-predict-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", 1)
+        ds = BopDataset(root)
+        frame = next(f for split in ds.splits() for f in ds.frames(split))
+        image = root / frame.split / f"{frame.scene_id:06d}" / "rgb" / f"{frame.im_id:06d}.png"
+        onnx_file, _ = export_onnx(demo_model_path("box"), Path(tmp) / "box.onnx")
+        torch_pred = Predictor.from_checkpoint(demo_model_path("box"))
+        onnx_pred = Predictor.from_onnx(onnx_file, threads=1)
+        if one_scale:
+            torch_pred.decode_cfg = onnx_pred.decode_cfg = dataclasses.replace(torch_pred.decode_cfg, scales=(1.0,))
+        cfg = torch_pred.decode_cfg
+        sizes = "+".join("x".join(map(str, scaled_hw(torch_pred.input_hw, s, cfg.peaks.stride))) for s in cfg.scales)
+        _compare(_one_call(torch_pred, image, frame.K)[2], _one_call(onnx_pred, image, frame.K)[2])  # and warm-up
+        totals: dict[str, list[float]] = {"onnx": [], "torch": []}
+        stages: dict[str, list[dict[str, float]]] = {"onnx": [], "torch": []}
+        for _ in range(repeats):
+            for name, pred in (("onnx", onnx_pred), ("torch", torch_pred)):
+                total, timings, _ = _one_call(pred, image, frame.K)
+                totals[name].append(total)
+                stages[name].append(timings)
+    value, base = float(np.median(totals["onnx"])), float(np.median(totals["torch"]))
+    st_o, st_t = _stages(stages["onnx"]), _stages(stages["torch"])
+    passes = len(cfg.scales)
+    note = (f"demo box model, network input {sizes} ({passes} pass{'es' if passes > 1 else ''}); stages (ms), "
+            "ONNX Runtime: " + ", ".join(f"{s} {st_o[s]:.1f}" for s in STAGES)
+            + "; torch: " + ", ".join(f"{s} {st_t[s]:.1f}" for s in STAGES))
+    return BenchEntry(f"predict_640x480_onnx_1t_in{sizes}", value, "ms", 50.0, "predict_torch_eager_1t", base,
+                      base / value, note=note, min_ratio=2.0)
+
+
+def _one_thread(fn):
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
+    try:
+        return fn()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def bench_predict(quick: bool = False) -> BenchEntry:
+    """The whole prediction of one object per 640x480 image with the demo box model as shipped (two scales),
+    ONNX Runtime on one thread (target: at most 50 ms and at least 2x faster than the baseline); baseline:
+    torch eager on one thread, the same calls, alternating."""
+    return _one_thread(lambda: _entry(quick, one_scale=False))
+
+
+def bench_predict_one_scale(quick: bool = False) -> BenchEntry:
+    """As ``bench_predict``, at one scale (network input 240x320, one pass)."""
+    return _one_thread(lambda: _entry(quick, one_scale=True))
