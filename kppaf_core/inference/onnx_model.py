@@ -14,6 +14,7 @@ model needs neither torch nor the ``onnx`` package.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -177,9 +178,12 @@ def _export_bytes(net, example, *, dynamic_hw: bool, exporter: Exporter) -> byte
             if dynamic_hw:
                 dims[2] = 8 * torch.export.Dim("h8", min=1, max=1024)
                 dims[3] = 8 * torch.export.Dim("w8", min=1, max=1024)
-            program = torch.onnx.export(net, (example,), dynamo=True, input_names=[INPUT_NAME],
-                                        output_names=list(OUTPUT_NAMES), dynamic_shapes={"x": dims},
-                                        opset_version=18, verbose=False)
+            said = io.StringIO()
+            with contextlib.redirect_stdout(said):  # its progress lines: the library logs, never prints
+                program = torch.onnx.export(net, (example,), dynamo=True, input_names=[INPUT_NAME],
+                                            output_names=list(OUTPUT_NAMES), dynamic_shapes={"x": dims},
+                                            opset_version=18, verbose=False)
+            log.debug("torch.onnx (dynamo): %s", said.getvalue())
             program.save(buf)
         else:
             axes = {0: "batch", 2: "height", 3: "width"} if dynamic_hw else {0: "batch"}
@@ -207,8 +211,9 @@ def export_onnx(checkpoint: Path | str, out: Path | str, *, exporter: Exporter =
     """Write a checkpoint's network as an ONNX file that predicts on its own (see the module doc).
 
     The exported graph is run with ONNX Runtime against the torch network at the input size, and, with
-    batch 2, at another size (3 and 5 cells more): when the second run fails or differs by more than ``tolerance`` (absolute,
-    relative above 1), the graph is exported again for the input size only, and its metadata says so.
+    batch 2, at another size (3 and 5 cells more): when the second run fails or differs by more than
+    ``tolerance`` (absolute, relative above 1), the graph is exported again for the input size only, and
+    its metadata says so.
 
     Args:
         checkpoint: run folder or checkpoint file.

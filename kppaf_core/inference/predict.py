@@ -171,7 +171,8 @@ class Predictor:
     """A trained network with its objects and decoder: ``predictor(image_rgb, K) -> Prediction``.
 
     ``network``: a backend (``backend.TorchNetwork``, ``onnx_model.OnnxNetwork``: any object with a ``kind``
-    and ``backend(x) -> (heatmaps, pafs)``) or a torch module, run as a ``TorchNetwork`` on ``device``. Letterboxing, scales, decoding and PnP are the same for every backend.
+    and ``backend(x) -> (heatmaps, pafs)``) or a torch module, run as a ``TorchNetwork`` on ``device``.
+    Letterboxing, scales, decoding and PnP are the same for every backend.
     ``keypoint_sets``: the objects' keypoint sets (names of objects and keypoints), where known.
     """
 
