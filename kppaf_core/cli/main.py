@@ -1146,16 +1146,33 @@ def schema(*, out: Annotated[Path, _shown("the repository's keypoint_sets/schema
 
 def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
           json_out: Annotated[Path | None, arg(name="json", help_behavior_hint="(default: None, no file)")] = None,
-          only: Annotated[tuple[str, ...], _shown("all")] = ()) -> int:
+          only: Annotated[tuple[str, ...], _shown("all")] = (),
+          gpu: Annotated[bool, FlagCreatePairsOff] = False, device: str = "cuda") -> int:
     """Run the benchmarks: each figure with a baseline measured in the same run, and their ratio.
 
     Args:
-        quick: Fewer repeats.
-        json_out: Also write the entries to this JSON file.
+        quick: Fewer repeats (with --gpu: small inputs).
+        json_out: Also write the entries (with --gpu: the report) to this JSON file.
         only: Run only these benchmarks.
+        gpu: Instead, the GPU check: forward times of the paper's and the default network at 640x480 (batch 1
+            and 32, fp32 and bf16), training images/s and a short torchrun run of kppaf train, for the README.
+        device: With --gpu: the torch device.
     """
     from kppaf_core.cli import bench as b
     from kppaf_core.atomic import atomic_write_text
+
+    if gpu:
+        from kppaf_core.cli.bench_gpu import format_report, gpu_report
+
+        try:
+            report = gpu_report(device, quick=quick)
+        except RuntimeError as err:
+            raise ValueError(str(err)) from None
+        print(format_report(report))
+        if json_out is not None:
+            atomic_write_text(json_out, json.dumps(report, indent=2) + "\n")
+            print(f"wrote {json_out}")
+        return 0 if report["ddp"] is None or report["ddp"]["returncode"] == 0 else 1
 
     entries = b.run(list(only) or None, quick=quick)
     print(f"{'benchmark':<28} {'value':>10} {'unit':<5} {'target':>8} {'baseline':>10}  ratio  baseline name")

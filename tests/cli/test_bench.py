@@ -87,3 +87,31 @@ def test_the_predict_benchmark_times_onnx_runtime_against_torch_on_one_thread():
     assert "network input 240x320 (1 pass)" in entry.note
     for stage in ("read", "preprocess", "network", "peaks_grouping", "pnp"):
         assert f"{stage} " in entry.note
+
+
+def test_the_gpu_check_runs_end_to_end_with_small_sizes_on_a_cpu(tmp_path):
+    """kppaf bench --gpu is the check to run whenever a GPU is lent; here it runs on the CPU with small sizes
+    (fp32 only) so that it is known to work before a GPU is there: both networks' forward times, training
+    images/s, and kppaf train under torchrun with two processes (gloo)."""
+    from kppaf_core.cli.bench_gpu import format_report, gpu_report
+
+    r = gpu_report("cpu", quick=True, out_dir=tmp_path)
+    assert {(x["network"], x["batch"], x["precision"]) for x in r["forward"]} == {
+        (n, b, "fp32") for n in ("paper", "lite0") for b in (1, 2)}
+    assert all(x["ms"] > 0 for x in r["forward"]) and all(x["images_per_s"] > 0 for x in r["train"])
+    assert r["ddp"]["returncode"] == 0 and r["ddp"]["processes"] == 2, r["ddp"]
+    assert r["ddp"]["last_line"].startswith("done:")
+    assert (tmp_path / "ddp_run" / "checkpoint.pt").is_file()
+    text = format_report(r)
+    assert "| paper | 1 | fp32 |" in text and "DDP: kppaf train under torchrun, 2 process(es)" in text
+
+
+def test_the_gpu_check_without_a_gpu_is_a_clear_error(capsys):
+    import torch
+
+    from kppaf_core.cli.main import main
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    assert main(["bench", "--gpu"]) == 2
+    assert "no CUDA device" in capsys.readouterr().err
