@@ -1154,7 +1154,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
         quick: Fewer repeats (with --gpu: small inputs).
         json_out: Also write the entries (with --gpu: the report) to this JSON file.
         only: Run only these benchmarks.
-        gpu: Instead, the GPU check: forward times of the paper's and the default network at 640x480 (batch 1
+        gpu: Instead, the GPU check: forward times of the paper's VGG-19 and the Lite0 network at 640x480 (batch 1
             and 32, fp32 and bf16), training images/s and a short torchrun run of kppaf train, for the README.
         device: With --gpu: the torch device.
     """
