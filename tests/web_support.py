@@ -16,6 +16,31 @@ from kppaf_core.cli.demo import demo_model_path
 
 BOX_CHECKPOINT = demo_model_path("box")
 BOX_FRAMES = 6
+TIMEOUT_MS = 30_000  # the longest a browser test waits for the page
+
+
+@contextmanager
+def watched_page(chromium):
+    """A new page of the session's browser that collects console errors, page errors and HTTP errors in
+    ``page.problems`` (a test ends by asserting it empty)."""
+    page = chromium.new_page()
+    problems: list[str] = []
+    page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.on("response", lambda r: problems.append(f"HTTP {r.status}: {r.url}") if r.status >= 400 else None)
+    page.problems = problems
+    try:
+        yield page
+    finally:
+        page.close()
+
+
+def wait_idle(page, renders_before: int | None = None) -> None:
+    """Until nothing is loading and (if given) the canvas was redrawn since ``renders_before``."""
+    cond = "window.kppaf && window.kppaf.busy === 0 && window.kppaf.renders > 0"
+    if renders_before is not None:
+        cond += f" && window.kppaf.renders > {renders_before}"
+    page.wait_for_function(f"() => {cond}", timeout=TIMEOUT_MS)
 
 
 def box_dataset(tmp_path_factory) -> Path:

@@ -13,10 +13,9 @@ import httpx
 import numpy as np
 import pytest
 from browser import artifact_path
-from web_support import scored_box_server
+from web_support import TIMEOUT_MS, scored_box_server, wait_idle, watched_page
 
 
-TIMEOUT_MS = 30_000
 LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "layer-gt", "layer-metrics",
           "pose-contour", "pose-box", "pose-axes", "gt-outline"]
 
@@ -29,22 +28,8 @@ def page_server(tmp_path_factory):
 
 @pytest.fixture
 def page(chromium, page_server):
-    page = chromium.new_page()
-    problems: list[str] = []
-    page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-    page.on("response", lambda r: problems.append(f"HTTP {r.status}: {r.url}") if r.status >= 400 else None)
-    page.problems = problems
-    yield page
-    page.close()
-
-
-def wait_idle(page, renders_before: int | None = None) -> None:
-    """Until nothing is loading and (if given) the canvas was redrawn since ``renders_before``."""
-    cond = "window.kppaf && window.kppaf.busy === 0 && window.kppaf.renders > 0"
-    if renders_before is not None:
-        cond += f" && window.kppaf.renders > {renders_before}"
-    page.wait_for_function(f"() => {cond}", timeout=TIMEOUT_MS)
+    with watched_page(chromium) as page:
+        yield page
 
 
 def canvas_hash(page) -> str:

@@ -15,9 +15,8 @@ import json
 import httpx
 import pytest
 from browser import artifact_path
-from web_support import one_torch_thread
+from web_support import TIMEOUT_MS, one_torch_thread, wait_idle, watched_page
 
-TIMEOUT_MS = 30_000
 FRAMES = 8
 
 
@@ -39,21 +38,8 @@ def demo_server(tmp_path_factory):
 
 @pytest.fixture
 def page(chromium, demo_server):
-    page = chromium.new_page()
-    problems: list[str] = []
-    page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-    page.on("response", lambda r: problems.append(f"HTTP {r.status}: {r.url}") if r.status >= 400 else None)
-    page.problems = problems
-    yield page
-    page.close()
-
-
-def wait_idle(page, renders_before: int | None = None) -> None:
-    cond = "window.kppaf && window.kppaf.busy === 0 && window.kppaf.renders > 0"
-    if renders_before is not None:
-        cond += f" && window.kppaf.renders > {renders_before}"
-    page.wait_for_function(f"() => {cond}", timeout=TIMEOUT_MS)
+    with watched_page(chromium) as page:
+        yield page
 
 
 def open_frame(page, url: str, frame_id: str) -> None:
