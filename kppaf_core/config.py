@@ -244,13 +244,20 @@ class PnPConfig:
         _check_fields(self, "pnp")
 
 
+DECODE_MODES = ("paf", "heatmaps", "paf+heatmaps")
+"""How maps become instances (``DecodeConfig.mode``); the CLI, the web API and the page offer these."""
+DecodeMode = Literal[DECODE_MODES]  # type: ignore[valid-type]
+
+
 @dataclass(frozen=True)
 class DecodeConfig:
     """Turning network maps into poses."""
 
-    mode: Literal["paf", "heatmaps"] = "paf"
+    mode: DecodeMode = "paf"
     """paf: peaks grouped into instances with the PAFs; heatmaps: the global maximum of each
-    heatmap, one instance per class (the paper's ablation)."""
+    heatmap, one instance per class (the paper's ablation); paf+heatmaps: the PAF grouping, and for a
+    class it finds no instance of, the heatmaps' one (objects whose PAFs a network has not learnt, such
+    as near-symmetric ones, are still found)."""
     keep: Literal["best", "all"] = "all"
     """all: every instance that gave a pose (several objects of a class in one image; evaluation then
     scores the n highest-scored of a class with n ground truths); best: one instance per class, the
@@ -264,7 +271,7 @@ class DecodeConfig:
     search); each scale costs one network pass."""
 
     def __post_init__(self) -> None:
-        _check_choice(self, "decode", "mode", ("paf", "heatmaps"))
+        _check_choice(self, "decode", "mode", DECODE_MODES)
         _check_choice(self, "decode", "keep", ("best", "all"))
         if not isinstance(self.scales, (tuple, list)) or not self.scales:
             raise ValueError(f"decode.scales {self.scales!r}: give one or more scales in "

@@ -14,7 +14,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from kppaf_core.config import DecodeConfig, knob_range, knob_values
+from kppaf_core.config import DecodeConfig, DecodeMode, knob_range, knob_values
 from kppaf_core.evaluation.registry import METRICS
 
 SCHEMA_VERSION = 2
@@ -65,8 +65,9 @@ class DecodeParams(_Model):
     min_keypoints: int = _knob("min_keypoints", "Drop instances with fewer keypoints.")
     ransac_threshold_px: float = _knob(
         "ransac_threshold_px", "PnP-RANSAC inlier threshold, input pixels of the original image.")
-    mode: Literal["paf", "heatmaps"] | None = Field(
-        None, description="paf: peaks grouped with the PAFs; heatmaps: global maximum per keypoint. None: the "
+    mode: DecodeMode | None = Field(
+        None, description="paf: peaks grouped with the PAFs; heatmaps: global maximum per keypoint; "
+        "paf+heatmaps: the PAF grouping, the heatmaps' instance for an object it finds none of. None: the "
         "checkpoint's setting.")
     keep: Literal["best", "all"] | None = Field(
         None, description="best: one instance per object; all: every instance. None: the checkpoint's setting.")

@@ -23,6 +23,7 @@ from kppaf_core.config import (
     DECODE_KNOBS,
     DataConfig,
     DecodeConfig,
+    DecodeMode,
     LabelConfig,
     ModelConfig,
     RunConfig,
@@ -520,8 +521,9 @@ class DecodeOptions:
     setting. The threshold options are the decoder knobs of kppaf_core.config under their names there
     (DECODE_KNOBS); their ranges are the config's."""
 
-    mode: Annotated[Literal["paf", "heatmaps"] | None, _shown(_STORED)] = None
-    """paf (peaks grouped with the PAFs) or heatmaps (global maxima, the paper's ablation)."""
+    mode: Annotated[DecodeMode | None, _shown(_STORED)] = None
+    """paf (peaks grouped with the PAFs), heatmaps (global maxima, the paper's ablation) or paf+heatmaps (the
+    PAF grouping, and the heatmaps' instance for an object it finds none of)."""
     keep: Annotated[Literal["best", "all"] | None, _shown(_STORED)] = None
     """best (one instance per object) or all (several instances of an object per image)."""
     scales: Annotated[tuple[float, ...] | None, _shown(_STORED)] = None

@@ -104,11 +104,12 @@ def decode(
         hm = heatmaps[hm_channels]  # (K, Hm, Wm)
         pf = pafs[paf_channels]  # (2E, Hm, Wm)
         if cfg.mode == "heatmaps":
-            insts = heatmaps_only(hm, cfg=cfg.peaks)
-            insts = [i for i in insts if i.num_keypoints >= cfg.group.min_keypoints]
+            insts = _heatmap_instances(hm, cfg)
         else:
             insts = group(find_peaks(hm, cfg=cfg.peaks), pf, obj.edges, obj.num_keypoints, cfg=cfg.group,
                           image_hw=input_hw)
+            if not insts and cfg.mode == "paf+heatmaps":
+                insts = _heatmap_instances(hm, cfg)
         grouped.append((obj, insts))
     t1 = time.perf_counter()
     out: list[PredictedInstance] = []
@@ -128,6 +129,12 @@ def decode(
                                                  None, None, np.zeros(obj.num_keypoints, bool), float("nan")))
     t2 = time.perf_counter()
     return out, {"peaks_grouping": (t1 - t0) * 1e3, "pnp": (t2 - t1) * 1e3}
+
+
+def _heatmap_instances(hm: np.ndarray, cfg: DecodeConfig) -> list:
+    """The heatmaps-only instance of one class (each keypoint at its heatmap's global maximum), if it has
+    at least ``cfg.group.min_keypoints`` keypoints."""
+    return [i for i in heatmaps_only(hm, cfg=cfg.peaks) if i.num_keypoints >= cfg.group.min_keypoints]
 
 
 def _in_image(inst, A_img_in: np.ndarray):

@@ -92,3 +92,41 @@ def test_multi_scale_predictor_averages_its_scales():
     np.testing.assert_allclose(hm15, resample_maps(hm_big, A_big, A1, (240, 320), STRIDE), atol=1e-5)
     assert set(timings) == {"preprocess", "network"}
     assert not np.allclose(hm15, hm1, atol=1e-3)  # the scales see different things: the mean is not trivial
+
+
+def test_paf_plus_heatmaps_falls_back_only_where_the_grouping_finds_nothing():
+    """A network that has not learnt an object's PAFs (near-symmetric objects: the PAFs collapse to zero)
+    gives peaks but no PAF instance; "paf+heatmaps" then takes the heatmaps' instance for that object, and
+    leaves an object with good PAFs to the grouping."""
+    import dataclasses
+
+    from kppaf_core.cli.bench_decode import PAPER_EDGES, box_keypoints_mm, synthetic_maps
+    from kppaf_core.config import DecodeConfig
+    from kppaf_core.geometry import project
+    from kppaf_core.inference.predict import decode
+    from kppaf_core.learning.dataset import ObjectSpec
+
+    K = np.array([[500.0, 0, 160], [0, 500, 120], [0, 0, 1]])
+    xyz = box_keypoints_mm()
+    objects = [ObjectSpec(obj_id=o, xyz_mm=xyz, edges=np.asarray(PAPER_EDGES)) for o in (1, 2)]
+    uv1, _ = project(xyz, np.eye(3), np.array([-60.0, 0, 700]), K)
+    uv2, _ = project(xyz, np.eye(3), np.array([70.0, 10, 750]), K)
+    hm1, pf1 = synthetic_maps([uv1], np.asarray(PAPER_EDGES), (30, 40))
+    hm2, pf2 = synthetic_maps([uv2], np.asarray(PAPER_EDGES), (30, 40))
+    pf2[:] = 0  # object 2's PAFs not learnt
+    heatmaps = np.concatenate([hm1, hm2, np.zeros((1, 30, 40), np.float32)])
+    pafs = np.concatenate([pf1, pf2])
+    A = np.array([[1.0, 0, 0], [0, 1, 0]])
+
+    def found(mode):
+        out, _ = decode(heatmaps, pafs, objects, K, A_in_img=A, input_hw=(240, 320),
+                        cfg=dataclasses.replace(DecodeConfig(), mode=mode))
+        return {i.obj_id: i for i in out if i.has_pose}
+
+    paf, hms, both = found("paf"), found("heatmaps"), found("paf+heatmaps")
+    assert set(paf) == {1} and set(hms) == {1, 2} and set(both) == {1, 2}
+    np.testing.assert_array_equal(both[1].uv_px, paf[1].uv_px)  # the grouping's instance where it found one
+    np.testing.assert_array_equal(both[2].uv_px, hms[2].uv_px)  # the heatmaps' where it found none
+    np.testing.assert_allclose(both[2].t_cam_obj_mm, [70.0, 10, 750], atol=5)
+    with pytest.raises(ValueError, match="decode.mode"):
+        DecodeConfig(mode="heatmaps+paf")
