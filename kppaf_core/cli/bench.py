@@ -91,6 +91,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
     "pnp": _lazy("kppaf_core.cli.bench_pnp", "bench_pnp_first_call"),
+    "train": _lazy("kppaf_core.cli.bench_train", "bench_train"),
     "predict": _lazy("kppaf_core.cli.bench_predict", "bench_predict"),
     "predict1": _lazy("kppaf_core.cli.bench_predict", "bench_predict_one_scale"),
 }

@@ -115,3 +115,12 @@ def test_the_gpu_check_without_a_gpu_is_a_clear_error(capsys):
         pytest.skip("this machine has a GPU")
     assert main(["bench", "--gpu"]) == 2
     assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_train_benchmark_times_one_thread_against_every_core():
+    from kppaf_core.cli.bench import BENCHMARKS
+
+    entry = BENCHMARKS["train"](True)
+    assert entry.name == "train_ms_per_image_1_thread" and entry.baseline_name.startswith("train_ms_per_image_")
+    assert entry.value > 0 and entry.baseline_value > 0
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
