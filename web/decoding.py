@@ -68,28 +68,25 @@ def _round(x: float, step: float) -> float:
     return round(x, max(0, 1 - math.floor(math.log10(step)))) if step > 0 else x
 
 
-def model_params(nets: Sequence, params: Sequence[S.DecodeParams | None] = ()) -> list[S.DecodeParams]:
-    """The settings each network decodes with: ``params[i]`` for network ``i`` where given (a missing
-    ``mode``/``keep`` is the checkpoint's), else its checkpoint's own."""
+def model_configs(nets: Sequence, params: Sequence[S.DecodeParams | None] = ()) -> list:
+    """The ``DecodeConfig`` each network decodes with: its checkpoint's, changed by ``params[i]`` where that
+    is given (a missing ``mode``/``keep`` keeps the checkpoint's); more entries than networks: ``BadRequest``."""
     if len(params) > len(nets):
         raise BadRequest(f"decoder settings for {len(params)} models, but this session has {len(nets)}")
-    out = []
-    for i, net in enumerate(nets):
-        cfg = net.predictor.decode_cfg
-        p = params[i] if i < len(params) else None
-        out.append(params_of(cfg if p is None else apply_params(cfg, p)))
-    return out
+    cfgs = [net.predictor.decode_cfg for net in nets]
+    return [cfg if i >= len(params) or params[i] is None else apply_params(cfg, params[i])
+            for i, cfg in enumerate(cfgs)]
 
 
-def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray,
-                params: Sequence[S.DecodeParams | None] = ()) -> tuple[list, list[S.PeakList], dict[str, float]]:
+def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, cfgs: Sequence,
+                ) -> tuple[list, list[S.PeakList], dict[str, float]]:
     """Grouping and PnP of every network on its maps of one frame.
 
     Args:
         nets: the session's networks (``web.networks.Net``), ``maps`` in the same order.
         K: ``(3, 3)`` the frame's intrinsics.
-        params: the debugger's settings per network, in ``nets`` order; a missing or None entry: that
-            checkpoint's own (the debugger edits one model's settings without touching the others').
+        cfgs: each network's ``DecodeConfig`` (``model_configs``: the debugger edits one model's settings
+            without touching the others').
     Returns:
         (``kppaf_core.inference.predict.PredictedInstance`` list, the peaks of every object in image pixels,
         timings in ms: the network's as cached, then peaks_grouping, pnp and total).
@@ -99,12 +96,8 @@ def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray,
 
     instances, peaks = [], []
     timings = {"preprocess": 0.0, "network": 0.0, "peaks_grouping": 0.0, "pnp": 0.0}
-    if len(params) > len(nets):
-        raise BadRequest(f"decoder settings for {len(params)} models, but this session has {len(nets)}")
-    for i, (net, m) in enumerate(zip(nets, maps)):
+    for net, m, cfg in zip(nets, maps, cfgs):
         p = net.predictor
-        mine = params[i] if i < len(params) else None
-        cfg = p.decode_cfg if mine is None else apply_params(p.decode_cfg, mine)
         hm, pf = m.heatmaps, m.pafs
         found, t = decode(hm, pf, p.objects, K, A_in_img=m.A, input_hw=p.input_hw, cfg=cfg)
         instances.extend(found)

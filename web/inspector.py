@@ -174,10 +174,6 @@ class Inspector:
         running background thread, scores the rest here."""
         return True if self.source == "ground_truth" else self.board.wait(timeout)
 
-    def default_params(self) -> list[S.DecodeParams]:
-        """Each network's stored decoder settings, in ``networks.nets`` order."""
-        return decoding.model_params(self.networks.nets)
-
     def model_infos(self) -> list[S.ModelInfo]:
         """The session's networks, each with its own stored settings and the sliders at them."""
         nets = self.networks.nets
@@ -194,8 +190,9 @@ class Inspector:
         maps = None
         if self.source == "checkpoints":
             maps = self.networks.maps(ref)
-            instances, peaks, timings = decoding.decode_maps(self.networks.nets, maps, ref.frame.K)
-            params = self.default_params()
+            cfgs = decoding.model_configs(self.networks.nets)
+            instances, peaks, timings = decoding.decode_maps(self.networks.nets, maps, ref.frame.K, cfgs)
+            params = [decoding.params_of(c) for c in cfgs]
         elif self.source == "results":
             f = ref.frame
             (instances, timings), peaks, params = decoding.results_instances(
@@ -222,10 +219,10 @@ class Inspector:
         if not self.networks:
             raise Unavailable("nothing to decode: this session has no network (start it with --checkpoint)")
         nets = self.networks.nets
-        params = decoding.model_params(nets, request.models)  # BadRequest for too many entries
+        cfgs = decoding.model_configs(nets, request.models)  # BadRequest for too many entries
         maps = self.networks.maps(ref)
-        instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, request.models)
-        return self.scorer.prediction(ref, instances, peaks, timings, params)[0]
+        instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, cfgs)
+        return self.scorer.prediction(ref, instances, peaks, timings, [decoding.params_of(c) for c in cfgs])[0]
 
     def summary(self) -> S.Summary:
         """The per-object AuC table (the paper's format) and accuracy-threshold curves of the frames scored."""
