@@ -80,14 +80,14 @@ def forward_times(device: str, *, input_hw=(480, 640), batches=(1, 32), repeats:
 
 
 def training_rates(device: str, *, input_hw=(480, 640), batch: int = 8, steps: int = 10,
-                   precisions=("fp32", "bf16")) -> list[dict]:
+                   precisions=("fp32", "bf16"), networks=NETWORKS) -> list[dict]:
     """Images/s of a training step (forward, stage loss, backward, AdamW) of each network, fp32 and bf16."""
     import torch
 
     from kppaf_core.learning.train import stage_loss
 
     rows = []
-    for name in NETWORKS:
+    for name in networks:
         net = _network(name, device).train()
         opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
         x = torch.rand(batch, 3, *input_hw, device=device)
