@@ -24,10 +24,26 @@ function objectsOf(sel) {
   return mapObjects(sel).map(([m, ch]) => [S.objects[m.obj_id], ch]).filter(([o]) => o);
 }
 
+const LAYER_INPUTS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-axes",
+  "layer-gt", "layer-metrics"];
+let shownKey = null;
+
+/** What the legend depends on: the layers that are on, the PAF choices, the estimates and what they matched. */
+function legendKey() {
+  const p = S.prediction;
+  return JSON.stringify([LAYER_INPUTS.map(checked), $("paf-style").value, $("paf-edge").value,
+    p.instances.map((i) => [i.index, i.obj_id, i.matched_gt_id]), p.peaks.map((pl) => pl.obj_id),
+    p.ground_truth.length]);
+}
+
+/** Rebuild the legend when what it shows changed (render() calls it on every redraw, slider drags included). */
 export function renderLegend() {
   const box = $("legend");
+  if (!S.prediction) { box.replaceChildren(); shownKey = null; return; }
+  const key = legendKey();
+  if (key === shownKey) return;
+  shownKey = key;
   box.replaceChildren();
-  if (!S.prediction) return;
   if (checked("layer-heatmap") && S.info.has_maps) {
     const bar = el("span", { class: "jet-bar", title: "heatmap value 0 to 1" });
     box.append(row("heatmap", el("span", {}, "0 "), bar, el("span", {}, " 1 (keypoint probability; transparent below 0.02)")));
