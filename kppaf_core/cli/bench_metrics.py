@@ -1,10 +1,11 @@
-"""Benchmark: ADD-S for 100,000 poses with a 2,600-point model (the size of a YCB-V evaluation per object).
+"""Benchmark: ADD-S per pose with a 2,600-point model (target: at most 0.5 ms), over a batch of poses of one
+object as an evaluation scores them.
 
 Ours: one :class:`~kppaf_core.evaluation.metrics.ModelPoints` (KD-tree built once on the model frame points) and
 :func:`~kppaf_core.evaluation.metrics.adds_many` over the batch. Baseline: the bop_toolkit recipe, a KD-tree built on
-the estimated-posed points at every call (:func:`~kppaf_core.reference.adds_reference`). Both are measured on
-real batches smaller than 100,000 and scaled linearly to 100,000 poses (hence ``_extrapolated`` in the name); the per-pose work is independent, so
-the scaling is linear up to noise. Run it through ``kppaf.bench.run`` (single-threaded).
+the estimated-posed points at every call (:func:`~kppaf_core.reference.adds_reference`). Both are medians of
+whole batches divided by the batch size; the tree build is inside the timed call. Run it through
+``kppaf.bench.run`` (single-threaded).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from kppaf_core.evaluation.metrics import ModelPoints, adds_many
 from kppaf_core.reference import adds_reference
 
 N_POINTS = 2600
-N_POSES_REPORTED = 100_000
 
 
 def _model_points(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -57,7 +57,7 @@ def _poses(B: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np
 
 
 def bench_adds(quick: bool = False) -> BenchEntry:
-    """ADD-S of 100,000 poses with a 2,600-point model, seconds (extrapolated from a measured batch)."""
+    """Milliseconds of ADD-S per pose with a 2,600-point model (target 0.5 ms)."""
     rng = np.random.default_rng(0)
     pts = _model_points(N_POINTS, rng)
     B_ours, B_base, repeats = (200, 100, 3) if quick else (5000, 1000, 3)
@@ -74,14 +74,15 @@ def bench_adds(quick: bool = False) -> BenchEntry:
     base_ms = median_ms(
         lambda: adds_reference(R_est[:B_base], t_est[:B_base], R_gt[:B_base], t_gt[:B_base], pts), repeats
     )
-    value_s = ms / B_ours * N_POSES_REPORTED / 1e3
-    base_s = base_ms / B_base * N_POSES_REPORTED / 1e3
+    value, base = ms / B_ours, base_ms / B_base
     return BenchEntry(
-        "adds_100k_poses_2600pts_extrapolated",
-        value_s,
-        "s",
-        None,
+        "adds_per_pose_2600pts",
+        value,
+        "ms",
+        0.5,
         "adds_kdtree_rebuilt_per_call_bop_toolkit",
-        base_s,
-        base_s / value_s,
+        base,
+        base / value,
+        note=f"{B_ours} poses in one batch (90 % near the truth, 10 % failures), one KD-tree; "
+             f"the baseline {B_base} poses",
     )

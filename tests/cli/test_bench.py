@@ -124,3 +124,15 @@ def test_train_benchmark_times_one_thread_against_every_core():
     assert entry.name == "train_ms_per_image_1_thread" and entry.baseline_name.startswith("train_ms_per_image_")
     assert entry.value > 0 and entry.baseline_value > 0
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+
+
+def test_adds_benchmark_reports_ms_per_pose_against_the_rebuilt_tree():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_metrics import bench_adds
+
+    assert "adds" in BENCHMARKS
+    entry = bench_adds(quick=True)
+    assert entry.name == "adds_per_pose_2600pts" and entry.unit == "ms" and entry.target == 0.5
+    assert 0 < entry.value < 1000 and entry.baseline_value > 0
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert "poses" in entry.note
