@@ -37,6 +37,10 @@ __all__ = [
 STRIDE = 8
 """Input pixels per output cell of the network (OpenPose's stride)."""
 
+EVAL_BATCH_SIZE = 4
+"""Frames per network call of ``kppaf eval`` and of the inspection page's background scoring: chosen with
+``kppaf bench --only eval`` (frames/s at batch 1, 2, 4, 8 against the per-image path)."""
+
 # Limits, one number each for the whole project (keypoint sets, FPS, models, the inspection API): beyond
 # them memory runs out (FPS of 100,000 keypoints reached 19.7 GB) long before anything useful happens.
 MAX_KEYPOINTS = 1024

@@ -21,6 +21,7 @@ from kppaf_core import __version__
 from kppaf_core.cli.demo import DEMO_MIN_VISIB, DEMO_TEST_FRAMES, DEMO_TEST_SEED
 from kppaf_core.config import (
     DECODE_KNOBS,
+    EVAL_BATCH_SIZE,
     DataConfig,
     DecodeConfig,
     DecodeMode,
@@ -718,6 +719,7 @@ def eval_(
     min_visib: float = 0.0,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
     layout: Literal["auto", "bop", "ycbv"] = "auto",
+    batch_size: int = EVAL_BATCH_SIZE,
 ) -> int:
     """Evaluate a trained model (--checkpoint), or score any method's BOP results CSV (--results), on a
     BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D projection), MSSD/MSPD recalls, VSD and
@@ -751,6 +753,7 @@ def eval_(
             0.1 is BOP 2019's rule for test targets, 0 scores every annotated instance.
         decode: Decoder options in place of the model's own.
         layout: Dataset layout; auto tells them apart by their files.
+        batch_size: Frames per network call, the next ones read meanwhile (fastest in kppaf bench --only eval).
     """
     import dataclasses
 
@@ -760,6 +763,8 @@ def eval_(
     from kppaf_core.inference.predict import Predictor
 
     _check_min_visib(min_visib)
+    if batch_size < 1:
+        raise ValueError(f"--batch-size {batch_size}: should be at least 1")
     _check_eval_source(checkpoint, results, heatmaps_only=heatmaps_only, decode=decode)
     ds = open_dataset(dataset, layout=layout)
     split = split or ds.default_split
@@ -779,7 +784,7 @@ def eval_(
         raise ValueError(f"{dataset} split {split!r}: no frame shows obj_ids {sorted(obj_ids)}")
     names = {o.obj_id: ks.object.name for ks, o in zip(predictor.keypoint_sets, predictor.objects)}
     result = evaluate_frames(predictor, frames, ds, convention=convention, vsd=vsd, min_visib=min_visib,
-                             progress="paf decoder" if heatmaps_only else True)
+                             progress="paf decoder" if heatmaps_only else True, batch_size=batch_size)
     no_pose = None
     if not result.estimates:
         no_pose = _no_pose_hint(f"on any of the {len(frames)} frames of {dataset} split {split}",
@@ -788,7 +793,8 @@ def eval_(
     if heatmaps_only:
         predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, mode="heatmaps")
         tables["heatmaps"] = evaluate_frames(predictor, frames, ds, convention=convention,
-                                             progress="heatmaps-only decoder", min_visib=min_visib).table()
+                                             progress="heatmaps-only decoder", min_visib=min_visib,
+                                             batch_size=batch_size).table()
     out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
     paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
     print(format_table(tables, names))

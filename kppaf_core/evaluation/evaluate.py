@@ -21,6 +21,7 @@ from typing import Iterable, Literal, Sequence
 
 import numpy as np
 
+from kppaf_core.config import EVAL_BATCH_SIZE
 from kppaf_core.evaluation import metrics as M
 from kppaf_core.evaluation.registry import AR_COLUMN, METRICS, average_recall, table_columns
 from kppaf_core.evaluation.scores import MIN_DETECTION_INLIERS, InstanceScore, ObjectModel, detection_rate
@@ -222,21 +223,21 @@ PROGRESS_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed} elapsed, ETA {re
 format turns to seconds per frame there), and the time left."""
 
 
-def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool | str, vsd: bool,
+def _score_frames(frames: Sequence, estimates: Iterable, models: dict, *, progress: bool | str, vsd: bool,
                   min_visib: float) -> EvalResult:
-    """Score every frame's estimates: ``estimate(frame) -> (instances, time_s, image_width, timings_ms)``
-    (``image_width`` or ``timings_ms`` None when unknown). The one loop of both evaluation paths.
-    ``progress``: show a progress bar; a string names it (e.g. the model's object)."""
+    """Score every frame's estimates: ``estimates`` yields, frame by frame in the order of ``frames``,
+    ``(instances, time_s, image_width, timings_ms)`` (``image_width`` or ``timings_ms`` None when unknown).
+    The one loop of both evaluation paths. ``progress``: show a progress bar; a string names it (e.g. the
+    model's object)."""
     result = EvalResult(models=models)
-    iterator = frames
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(frames, desc=progress if isinstance(progress, str) else None, unit="frame",
-                        bar_format=PROGRESS_FORMAT, dynamic_ncols=True)
+        bar = tqdm(total=len(frames), desc=progress if isinstance(progress, str) else None, unit="frame",
+                   bar_format=PROGRESS_FORMAT, dynamic_ncols=True)
     no_depth = 0
-    for frame in iterator:
-        instances, time_s, width, timings = estimate(frame)
+    for frame, (instances, time_s, width, timings) in zip(frames, estimates, strict=True):
         depth = frame.load_depth_mm() if vsd and frame.depth_path is not None and frame.depth_scale else None
         no_depth += int(vsd and depth is None)
         scores, rows = score_frame(frame, instances, models, time_s=time_s, depth_test_mm=depth, min_visib=min_visib)
@@ -246,6 +247,10 @@ def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool | 
             result.image_widths.append(width)
         if timings is not None:
             result.timings_ms.append(timings)
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
     if no_depth:
         _LOG.warning("%d of %d frames have no depth image: VSD is scored on the other frames' instances",
                      no_depth, len(frames))
@@ -253,20 +258,42 @@ def _score_frames(frames: Sequence, estimate, models: dict, *, progress: bool | 
 
 
 def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convention = "keypoints",
-                    progress: bool | str = False, vsd: bool = False, min_visib: float = 0.0) -> EvalResult:
+                    progress: bool | str = False, vsd: bool = False, min_visib: float = 0.0,
+                    batch_size: int = EVAL_BATCH_SIZE) -> EvalResult:
     """Predict on frames and score the ground-truth instances of the predictor's objects that are at least
     ``min_visib`` visible (all for 0; see ``score_frame``), VSD too when ``vsd`` and the frames have depth.
-    ``progress``: a progress bar on standard error (frames/s, time left); a string is its label."""
+    ``progress``: a progress bar on standard error (frames/s, time left); a string is its label.
+    ``batch_size``: frames per network call (``Predictor.predict_many``); the next batch's images are read
+    in a background thread while this one is predicted and scored."""
+    if not (isinstance(batch_size, int) and batch_size >= 1):
+        raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
     obj_ids = [o.obj_id for o in predictor.objects]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
                            symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
 
-    def estimate(frame):
-        rgb = frame.load_rgb()
-        pred = predictor(rgb, frame.K)
-        return pred.instances, pred.timings_ms["total"] / 1e3, rgb.shape[1], pred.timings_ms
+    def estimates():
+        for batch, images in prefetched_images(frames, batch_size):
+            for image, pred in zip(images, predictor.predict_many(images, [f.K for f in batch])):
+                yield pred.instances, pred.timings_ms["total"] / 1e3, image.shape[1], pred.timings_ms
 
-    return _score_frames(frames, estimate, models, progress=progress, vsd=vsd, min_visib=min_visib)
+    return _score_frames(frames, estimates(), models, progress=progress, vsd=vsd, min_visib=min_visib)
+
+
+def prefetched_images(frames: Sequence, batch_size: int) -> Iterable[tuple[Sequence, list[np.ndarray]]]:
+    """``(batch, their RGB images)`` for consecutive batches of ``frames``, the next batch read by a
+    background thread while the caller works on this one (image decoding releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    batches = [frames[i : i + batch_size] for i in range(0, len(frames), batch_size)]
+    if not batches:
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kppaf-read") as pool:
+        pending = pool.submit(lambda b=batches[0]: [f.load_rgb() for f in b])
+        for n, batch in enumerate(batches):
+            images = pending.result()
+            if n + 1 < len(batches):
+                pending = pool.submit(lambda b=batches[n + 1]: [f.load_rgb() for f in b])
+            yield batch, images
 
 
 def instances_from_results(rows: Sequence) -> tuple[list, float]:
@@ -313,7 +340,7 @@ def evaluate_results(results: Sequence, frames: Sequence, dataset, *, obj_ids: I
         instances, time_s = instances_from_results(by_image.get((frame.scene_id, frame.im_id), []))
         return instances, time_s, _image_width(frame), ({"total": time_s * 1e3} if time_s >= 0 else None)
 
-    return _score_frames(frames, estimate, models, progress=progress, vsd=vsd, min_visib=min_visib)
+    return _score_frames(frames, map(estimate, frames), models, progress=progress, vsd=vsd, min_visib=min_visib)
 
 
 def _image_width(frame) -> int | None:

@@ -215,11 +215,12 @@ class Predictor:
     def from_checkpoint(cls, path: Path | str, *, device: str = "cpu",
                         decode_cfg: DecodeConfig | None = None) -> "Predictor":
         from kppaf_core.learning import checkpoint as ckpt
-        from kppaf_core.learning.model import OpenPoseNet
+        from kppaf_core.learning.model import OpenPoseNet, fuse_batch_norm
 
         c = ckpt.load(path)
         model = OpenPoseNet(c.config.model)
         ckpt.load_weights(model, c)
+        fuse_batch_norm(model)  # inference only: this model is the predictor's own
         objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(c.keypoint_sets, c.config.obj_ids)]
         return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
                    decode_cfg=decode_cfg or c.config.decode, keypoint_sets=c.keypoint_sets)
@@ -263,35 +264,63 @@ class Predictor:
 
         With several ``decode_cfg.scales`` the maps are the mean over the scales on the grid of
         ``input_hw`` (the affine is ``input_hw``'s); ``preprocess`` and ``network`` sum over the scales."""
+        return self.networks([image_rgb])[0]
+
+    def networks(self, images_rgb: Sequence[np.ndarray],
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]]:
+        """``network`` of several images (of any sizes) with one network call per scale for all of them:
+        the network's throughput rather than its per-image latency. Each image's ``network`` time is its
+        share (the batch's time over the batch size)."""
+        if not len(images_rgb):
+            return []
         stride = self.decode_cfg.peaks.stride
-        A = letterbox(image_rgb.shape[:2], self.input_hw)
-        hm = pf = None
-        t_pre = t_net = 0.0
+        B = len(images_rgb)
+        A = [letterbox(im.shape[:2], self.input_hw) for im in images_rgb]
+        hm: list = [None] * B
+        pf: list = [None] * B
+        t_pre = [0.0] * B
+        t_net = 0.0
         for scale in self.decode_cfg.scales:
             hw = self.input_hw if scale == 1.0 else scaled_hw(self.input_hw, scale, stride)
-            t0 = time.perf_counter()
-            x, A_s = self.preprocess(image_rgb, hw)
+            xs, A_s = [], []
+            for i, im in enumerate(images_rgb):
+                t0 = time.perf_counter()
+                x, a = self.preprocess(im, hw)
+                xs.append(x)
+                A_s.append(a)
+                t_pre[i] += time.perf_counter() - t0
             t1 = time.perf_counter()
-            heatmaps, pafs = self.backend(x)
-            h, p = heatmaps[0], pafs[0]  # (sum K + 1, Hm, Wm), (sum 2E, Hm, Wm)
-            if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid
-                both = resample_maps(np.concatenate([h, p]), A_s, A, self.input_hw, stride)
-                h, p = both[: len(h)], both[len(h) :]
-            hm, pf = (h, p) if hm is None else (hm + h, pf + p)
-            t_pre += t1 - t0
+            heatmaps, pafs = self.backend(np.concatenate(xs))  # (B, sum K + 1, Hm, Wm), (B, sum 2E, Hm, Wm)
+            for i in range(B):
+                h, p = heatmaps[i], pafs[i]
+                if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid
+                    both = resample_maps(np.concatenate([h, p]), A_s[i], A[i], self.input_hw, stride)
+                    h, p = both[: len(h)], both[len(h) :]
+                hm[i], pf[i] = (h, p) if hm[i] is None else (hm[i] + h, pf[i] + p)
             t_net += time.perf_counter() - t1
         n = len(self.decode_cfg.scales)
-        if n > 1:
-            hm, pf = hm / n, pf / n
-        return hm, pf, A, {"preprocess": t_pre * 1e3, "network": t_net * 1e3}
+        out = []
+        for i in range(B):
+            h, p = (hm[i] / n, pf[i] / n) if n > 1 else (hm[i], pf[i])
+            out.append((h, p, A[i], {"preprocess": t_pre[i] * 1e3, "network": t_net / B * 1e3}))
+        return out
 
     def __call__(self, image_rgb: np.ndarray, K: np.ndarray) -> Prediction:
-        K = np.asarray(K, dtype=np.float64)
-        if K.shape != (3, 3):
-            raise ValueError(f"K should be (3, 3), got {K.shape}")
-        hm, pf, A, timings = self.network(image_rgb)
-        instances, t_dec = decode(hm, pf, self.objects, K, A_in_img=A, input_hw=self.input_hw,
-                                  cfg=self.decode_cfg)
-        timings.update(t_dec)
-        timings["total"] = sum(timings.values())
-        return Prediction(instances, timings)
+        return self.predict_many([image_rgb], [K])[0]
+
+    def predict_many(self, images_rgb: Sequence[np.ndarray], Ks: Sequence[np.ndarray]) -> list[Prediction]:
+        """``self(image, K)`` of several images, their network run as one batch (``networks``)."""
+        if len(images_rgb) != len(Ks):
+            raise ValueError(f"{len(images_rgb)} images but {len(Ks)} intrinsics")
+        Ks = [np.asarray(K, dtype=np.float64) for K in Ks]
+        for K in Ks:
+            if K.shape != (3, 3):
+                raise ValueError(f"K should be (3, 3), got {K.shape}")
+        preds = []
+        for (hm, pf, A, timings), K in zip(self.networks(images_rgb), Ks):
+            instances, t_dec = decode(hm, pf, self.objects, K, A_in_img=A, input_hw=self.input_hw,
+                                      cfg=self.decode_cfg)
+            timings.update(t_dec)
+            timings["total"] = sum(timings.values())
+            preds.append(Prediction(instances, timings))
+        return preds

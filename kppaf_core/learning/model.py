@@ -437,6 +437,20 @@ class OpenPoseNet(nn.Module):
         return heatmaps, pafs
 
 
+def fuse_batch_norm(model: nn.Module) -> nn.Module:
+    """Fold every batch norm into the conv before it (``ConvBNReLU``, ``LiteConvBN``), in place, for
+    inference: the same maps up to float rounding with one op fewer per layer (batch norm was a fifth of
+    the Lite0 network's CPU time). The model is put in eval mode and must not be trained afterwards."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    model.eval()
+    for block in model.modules():
+        if isinstance(block, (ConvBNReLU, LiteConvBN)) and isinstance(getattr(block, "bn", None), nn.BatchNorm2d):
+            block.conv = fuse_conv_bn_eval(block.conv, block.bn)
+            block.bn = nn.Identity()
+    return model
+
+
 def count_parameters(model: nn.Module, *, trainable_only: bool = False) -> int:
     """Number of parameters (elements) of ``model``; with ``trainable_only``, those with ``requires_grad``."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)

@@ -136,3 +136,17 @@ def test_adds_benchmark_reports_ms_per_pose_against_the_rebuilt_tree():
     assert 0 < entry.value < 1000 and entry.baseline_value > 0
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
     assert "poses" in entry.note
+
+
+@pytest.mark.slow  # half a minute: 4 rendered 640x480 frames, evaluated five times
+def test_eval_benchmark_times_batched_evaluation_against_the_per_image_path():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_eval import bench_eval
+    from kppaf_core.config import EVAL_BATCH_SIZE
+
+    assert "eval" in BENCHMARKS
+    entry = bench_eval(quick=True)
+    assert entry.name == f"eval_ms_per_frame_batch{EVAL_BATCH_SIZE}" and entry.unit == "ms"
+    assert entry.value > 0 and entry.baseline_value > 0 and entry.baseline_name == "eval_per_image_path"
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert "4 frames" in entry.note and all(f"batch {b} " in entry.note for b in (1, 2, 4, 8))

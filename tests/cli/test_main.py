@@ -397,6 +397,7 @@ def test_eval_errors_name_the_file_and_the_line(tmp_path, capsys):
     elsewhere = tmp_path / "elsewhere.csv"
     elsewhere.write_text(lines[0] + "\n" + "99," + lines[1].split(",", 1)[1] + "\n")
     assert f"{elsewhere}: none of its 1 rows is of one of the" in err("--results", elsewhere)
+    assert "--batch-size 0: should be at least 1" in err("--results", gt, "--batch-size", 0)
 
 
 def test_eval_scores_a_results_csv_on_the_ycb_video_layout(tmp_path):

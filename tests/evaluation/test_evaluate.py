@@ -373,3 +373,26 @@ def test_the_progress_bar_names_its_run_and_shows_frames_per_second_and_time_lef
     evaluate_results([], frames, ds, obj_ids=[1], progress="results of nothing")
     err = capsys.readouterr().err.replace("\r", "\n")
     assert "results of nothing: 100%|" in err and f"| {len(frames)}/{len(frames)} [" in err and "frame/s]" in err
+
+
+def test_batched_evaluation_scores_as_the_per_image_path(tmp_path_factory):
+    """``kppaf eval``'s batches (``batch_size`` frames per network call, images read ahead in a thread) give
+    the per-frame results of batch size 1, in the frames' order."""
+    from kppaf_core.evaluation.evaluate import evaluate_frames
+    from kppaf_core.inference.predict import Predictor
+    from web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+
+    ds = BopDataset(box_dataset(tmp_path_factory))
+    frames = [f for split in ds.splits() for f in ds.frames(split)][:5]
+    with one_torch_thread():
+        predictor = Predictor.from_checkpoint(BOX_CHECKPOINT)
+        one = evaluate_frames(predictor, frames, ds, batch_size=1)
+        three = evaluate_frames(predictor, frames, ds, batch_size=3)  # 3 + 2: a short last batch
+    assert len(one.scores) == len(three.scores) >= len(frames)
+    assert [(s.scene_id, s.im_id, s.obj_id) for s in one.scores] == [(s.scene_id, s.im_id, s.obj_id)
+                                                                     for s in three.scores]
+    np.testing.assert_allclose([s.add_mm for s in three.scores], [s.add_mm for s in one.scores], atol=0.05)
+    assert [(r.scene_id, r.im_id) for r in three.estimates] == [(r.scene_id, r.im_id) for r in one.estimates]
+    assert len(three.timings_ms) == len(frames) and all(t["network"] > 0 for t in three.timings_ms)
+    with pytest.raises(ValueError, match="batch_size"):
+        evaluate_frames(predictor, frames, ds, batch_size=0)

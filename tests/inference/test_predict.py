@@ -130,3 +130,40 @@ def test_paf_plus_heatmaps_falls_back_only_where_the_grouping_finds_nothing():
     np.testing.assert_allclose(both[2].t_cam_obj_mm, [70.0, 10, 750], atol=5)
     with pytest.raises(ValueError, match="decode.mode"):
         DecodeConfig(mode="heatmaps+paf")
+
+
+def test_a_batch_of_images_of_different_sizes_predicts_what_each_image_alone_does(tmp_path_factory):
+    """``predict_many`` (one network call per scale for the batch; ``kppaf eval``'s path) gives each image
+    the maps and poses of its own ``predictor(image, K)`` call, whatever the images' sizes."""
+    import cv2
+
+    from kppaf_core.data.bop import BopDataset
+    from web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+
+    ds = BopDataset(box_dataset(tmp_path_factory))
+    frames = [f for split in ds.splits() for f in ds.frames(split)][:2]
+    images = [f.load_rgb() for f in frames]
+    images.append(cv2.resize(images[0], (500, 300)))  # letterboxed into the same input
+    Ks = [f.K for f in frames] + [frames[0].K * np.array([[500 / 640], [300 / 480], [1.0]])]
+    with one_torch_thread():
+        predictor = Predictor.from_checkpoint(BOX_CHECKPOINT)
+        alone = [predictor(im, K) for im, K in zip(images, Ks)]
+        batched = predictor.predict_many(images, Ks)
+        maps_alone = [predictor.network(im) for im in images]
+        maps_batched = predictor.networks(images)
+    assert len(batched) == 3 and sum(len(p.instances) for p in alone) >= 2  # the box is found
+    for a, b in zip(alone, batched):
+        assert [(i.obj_id, i.has_pose) for i in a.instances] == [(i.obj_id, i.has_pose) for i in b.instances]
+        for x, y in zip(a.instances, b.instances):
+            np.testing.assert_allclose(x.uv_px, y.uv_px, atol=1e-3)
+            if x.has_pose:
+                np.testing.assert_allclose(x.t_cam_obj_mm, y.t_cam_obj_mm, atol=0.1)
+        assert set(b.timings_ms) == set(a.timings_ms)
+    for (h1, p1, A1, _), (h2, p2, A2, _) in zip(maps_alone, maps_batched):
+        np.testing.assert_array_equal(A1, A2)
+        np.testing.assert_allclose(h1, h2, atol=1e-5)
+        np.testing.assert_allclose(p1, p2, atol=1e-5)
+    assert not np.allclose(maps_batched[0][0], maps_batched[2][0], atol=1e-3)  # each image keeps its own maps
+    with pytest.raises(ValueError, match="2 images but 1 intrinsics"):
+        predictor.predict_many(images[:2], Ks[:1])
+    assert predictor.predict_many([], []) == []

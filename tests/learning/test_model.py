@@ -13,6 +13,7 @@ from kppaf_core.learning.model import (
     IMAGENET_MEAN,
     OpenPoseNet,
     count_parameters,
+    fuse_batch_norm,
     load_backbone_weights,
 )
 
@@ -204,6 +205,27 @@ def test_normalises_inside_with_imagenet_statistics():
     with torch.no_grad():
         heatmaps, _ = net(torch.rand(1, 3, 16, 16, dtype=torch.float64))
     assert heatmaps[-1].dtype == torch.float64
+
+
+@pytest.mark.parametrize("backbone", ["mobilenet", "efficientnet-lite0"])
+def test_fusing_batch_norm_keeps_the_maps_and_removes_every_batch_norm(backbone):
+    torch.manual_seed(0)
+    net = OpenPoseNet(tiny(backbone=backbone, batch_norm=True))
+    for m in net.modules():  # batch norms that do something: statistics and affine away from identity
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    net.eval()
+    x = torch.rand(2, 3, 40, 56)
+    with torch.inference_mode():
+        want_h, want_p = net(x)
+        assert fuse_batch_norm(net) is net
+        got_h, got_p = net(x)
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in net.modules())
+    for got, want in zip(got_h + got_p, want_h + want_p):
+        torch.testing.assert_close(got, want, rtol=1e-3, atol=1e-4)  # float32 rounding, 20 layers deep
 
 
 # ---- training -----------------------------------------------------------------------------------
