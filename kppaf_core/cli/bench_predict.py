@@ -2,14 +2,17 @@
 PnP) with the network exported to ONNX and run by ONNX Runtime on one thread, against torch eager on one
 thread, in the same run (the calls alternate, so that the load of a shared machine falls on both alike).
 
-The shipped demo box model on a rendered 640x480 frame of its held-out test set (seed 1000). Two entries: the
-model as shipped (decode scales 1.0 and 1.5: network inputs 240x320 and 360x480, two passes), and one scale
-(240x320, one pass). Each entry's note gives the median cost of every stage.
+The shipped demo box model on a rendered 640x480 frame of its held-out test set (seed 1000). Three entries: the
+model as shipped (decode scales 1.0 and 1.5: network inputs 240x320 and 360x480, two passes), one scale
+(240x320, one pass), and one scale on all cores (ONNX Runtime and torch with as many threads as the machine has
+CPUs, against the same baseline: torch eager on one thread). Each entry's note gives the median cost of every
+stage.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -46,7 +49,11 @@ def _stages(timings: list[dict[str, float]]) -> dict[str, float]:
     return {s: float(np.median([t.get(s, 0.0) for t in timings])) for s in STAGES}
 
 
-def _entry(quick: bool, *, one_scale: bool) -> BenchEntry:
+def _entry(quick: bool, *, one_scale: bool, threads: int = 1) -> BenchEntry:
+    """ONNX Runtime on ``threads`` threads against torch eager on one thread (and, for ``threads > 1``, torch
+    on ``threads`` threads, in the note), the calls alternating."""
+    import torch
+
     from kppaf_core.cli.bench_web import make_bench_dataset
     from kppaf_core.cli.demo import demo_model_path
     from kppaf_core.data.bop import BopDataset
@@ -61,27 +68,33 @@ def _entry(quick: bool, *, one_scale: bool) -> BenchEntry:
         image = root / frame.split / f"{frame.scene_id:06d}" / "rgb" / f"{frame.im_id:06d}.png"
         onnx_file, _ = export_onnx(demo_model_path("box"), Path(tmp) / "box.onnx")
         torch_pred = Predictor.from_checkpoint(demo_model_path("box"))
-        onnx_pred = Predictor.from_onnx(onnx_file, threads=1)
+        onnx_pred = Predictor.from_onnx(onnx_file, threads=threads)
         if one_scale:
             torch_pred.decode_cfg = onnx_pred.decode_cfg = dataclasses.replace(torch_pred.decode_cfg, scales=(1.0,))
         cfg = torch_pred.decode_cfg
         sizes = "+".join("x".join(map(str, scaled_hw(torch_pred.input_hw, s, cfg.peaks.stride))) for s in cfg.scales)
         _compare(_one_call(torch_pred, image, frame.K)[2], _one_call(onnx_pred, image, frame.K)[2])  # and warm-up
-        totals: dict[str, list[float]] = {"onnx": [], "torch": []}
-        stages: dict[str, list[dict[str, float]]] = {"onnx": [], "torch": []}
+        arms = [("onnx", onnx_pred, threads), ("torch", torch_pred, 1)]
+        if threads > 1:
+            arms.append(("torch_all", torch_pred, threads))
+        totals: dict[str, list[float]] = {name: [] for name, _, _ in arms}
+        stages: dict[str, list[dict[str, float]]] = {name: [] for name, _, _ in arms}
         for _ in range(repeats):
-            for name, pred in (("onnx", onnx_pred), ("torch", torch_pred)):
+            for name, pred, n in arms:
+                torch.set_num_threads(n)
                 total, timings, _ = _one_call(pred, image, frame.K)
                 totals[name].append(total)
                 stages[name].append(timings)
+        torch.set_num_threads(1)
     value, base = float(np.median(totals["onnx"])), float(np.median(totals["torch"]))
-    st_o, st_t = _stages(stages["onnx"]), _stages(stages["torch"])
+    st = {name: _stages(t) for name, t in stages.items()}
     passes = len(cfg.scales)
+    label = {"onnx": f"ONNX Runtime ({threads} thread{'s' if threads > 1 else ''})", "torch": "torch (1 thread)",
+             "torch_all": f"torch ({threads} threads), total {np.median(totals.get('torch_all', [0])):.1f}"}
     note = (f"demo box model, network input {sizes} ({passes} pass{'es' if passes > 1 else ''}); stages (ms), "
-            "ONNX Runtime: " + ", ".join(f"{s} {st_o[s]:.1f}" for s in STAGES)
-            + "; torch: " + ", ".join(f"{s} {st_t[s]:.1f}" for s in STAGES))
-    return BenchEntry(f"predict_640x480_onnx_1t_in{sizes}", value, "ms", 50.0, "predict_torch_eager_1t", base,
-                      base / value, note=note, min_ratio=2.0)
+            + "; ".join(f"{label[name]}: " + ", ".join(f"{s} {st[name][s]:.1f}" for s in STAGES) for name in st))
+    return BenchEntry(f"predict_640x480_onnx_{threads}t_in{sizes}", value, "ms", 50.0, "predict_torch_eager_1t",
+                      base, base / value, note=note, min_ratio=2.0)
 
 
 def _one_thread(fn):
@@ -105,3 +118,9 @@ def bench_predict(quick: bool = False) -> BenchEntry:
 def bench_predict_one_scale(quick: bool = False) -> BenchEntry:
     """As ``bench_predict``, at one scale (network input 240x320, one pass)."""
     return _one_thread(lambda: _entry(quick, one_scale=True))
+
+
+def bench_predict_all_cores(quick: bool = False) -> BenchEntry:
+    """As ``bench_predict_one_scale`` with ONNX Runtime on every CPU of the machine (torch too, in the note);
+    the baseline is still torch on one thread."""
+    return _one_thread(lambda: _entry(quick, one_scale=True, threads=os.cpu_count() or 1))

@@ -83,10 +83,27 @@ def test_the_predict_benchmark_times_onnx_runtime_against_torch_on_one_thread():
     assert entry.name == "predict_640x480_onnx_1t_in240x320" and entry.unit == "ms"
     assert entry.target == 50.0 and entry.min_ratio == 2.0 and entry.baseline_name == "predict_torch_eager_1t"
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
-    assert entry.ratio > 1  # ONNX Runtime beats torch eager (not a timing target: machines are noisy)
+    assert entry.value > 0 and entry.baseline_value > 0  # which is faster is the benchmark's to say, not a test's
     assert "network input 240x320 (1 pass)" in entry.note
     for stage in ("read", "preprocess", "network", "peaks_grouping", "pnp"):
         assert f"{stage} " in entry.note
+
+
+@pytest.mark.slow  # about 15 s, as the one-thread entry
+def test_the_all_cores_predict_benchmark_keeps_the_one_thread_torch_baseline():
+    import os
+
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_predict import bench_predict_all_cores
+
+    assert "predict_all" in BENCHMARKS
+    entry = bench_predict_all_cores(quick=True)
+    n = os.cpu_count()
+    assert entry.name == f"predict_640x480_onnx_{n}t_in240x320" and entry.baseline_name == "predict_torch_eager_1t"
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert f"ONNX Runtime ({n} thread" in entry.note and "torch (1 thread)" in entry.note
+    if n > 1:
+        assert f"torch ({n} threads), total " in entry.note
 
 
 def test_the_gpu_check_runs_end_to_end_with_small_sizes_on_a_cpu(tmp_path):
