@@ -8,6 +8,7 @@ The shipped demo box model (torch, one thread) on rendered 640x480 frames of its
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -44,8 +45,9 @@ def _ms_per_frame(fn, n_frames: int, repeats: int) -> tuple[float, object]:
 
 
 def bench_eval(quick: bool = False) -> BenchEntry:
-    """Milliseconds per frame of an evaluation at the default batch size of ``kppaf eval``; baseline: the
-    per-image path. The note gives frames/s at each batch size."""
+    """Milliseconds per frame of an evaluation at the default batch size of ``kppaf eval``, torch on one
+    thread; baseline: the per-image path. The note gives frames/s at each batch size, and at the default
+    batch size with torch on every CPU."""
     import torch
 
     from kppaf_core.cli.bench_web import make_bench_dataset
@@ -71,12 +73,16 @@ def bench_eval(quick: bool = False) -> BenchEntry:
                 rates[b], got = _ms_per_frame(lambda b=b: evaluate_frames(predictor, frames, ds, batch_size=b),
                                               len(frames), repeats)
                 _same_table(got, want, b)
+            cpus = os.cpu_count() or 1
+            torch.set_num_threads(cpus)
+            all_cores, _ = _ms_per_frame(lambda: evaluate_frames(predictor, frames, ds), len(frames), repeats)
     finally:
         torch.set_num_threads(threads)
     value = rates[EVAL_BATCH_SIZE]
     note = (f"{len(frames)} frames, demo box model (inputs {predictor.input_hw} at scales "
             f"{'+'.join(f'{s:g}' for s in predictor.decode_cfg.scales)}); frames/s per-image path "
-            f"{1e3 / base:.1f}, batched: " + ", ".join(f"batch {b} {1e3 / ms:.1f}" for b, ms in rates.items()))
+            f"{1e3 / base:.1f}, batched: " + ", ".join(f"batch {b} {1e3 / ms:.1f}" for b, ms in rates.items())
+            + f"; batch {EVAL_BATCH_SIZE} with torch on {cpus} threads {1e3 / all_cores:.1f}")
     return BenchEntry(f"eval_ms_per_frame_batch{EVAL_BATCH_SIZE}", value, "ms", None, "eval_per_image_path",
                       base, base / value, note=note)
 

@@ -6,6 +6,8 @@ claim to measure (ratios > 1: the fast paths beat their baselines by far, not ti
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -167,3 +169,4 @@ def test_eval_benchmark_times_batched_evaluation_against_the_per_image_path():
     assert entry.value > 0 and entry.baseline_value > 0 and entry.baseline_name == "eval_per_image_path"
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
     assert "4 frames" in entry.note and all(f"batch {b} " in entry.note for b in (1, 2, 4, 8))
+    assert f"with torch on {os.cpu_count()} threads" in entry.note
