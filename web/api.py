@@ -12,6 +12,7 @@ rule).
 
 from __future__ import annotations
 
+import functools
 import html
 import logging
 import re
@@ -21,9 +22,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
+import anyio
 from fastapi import Body, FastAPI, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, MutableHeaders
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -93,6 +96,19 @@ def _validation_message(exc: RequestValidationError) -> str:
         loc = ".".join(str(p) for p in err.get("loc", ()) if p not in ("path", "query", "body")) or "request"
         parts.append(f"{loc}: {err.get('msg', 'invalid')}")
     return "invalid request: " + "; ".join(parts)
+
+
+DECODE_THREADS = 1
+"""Worker threads that decode at once. A decode is 5 to 20 ms of mostly pure-Python work holding the GIL: a
+thread per waiting request (anyio's default, 40) only takes the GIL from the event loop, which answers every
+cached request itself, and from the other decodes."""
+
+
+class _WholeFileResponse(FileResponse):
+    """A ``FileResponse`` (the same headers, ranges and errors) that reads a frame's image in one piece:
+    starlette's 64 kB chunks cost a worker thread each (ten for a 640x480 PNG)."""
+
+    chunk_size = 8 << 20
 
 
 MAX_BODY_BYTES = 64 * 1024
@@ -194,6 +210,7 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
                   redoc_url=None,
                   description="Predictions of keypoints, PAFs and poses on a BOP dataset, frame by frame.")
     app.state.inspector = insp
+    decode_limiter = anyio.CapacityLimiter(DECODE_THREADS)
 
     app.add_middleware(_Guard, hosts=hosts)
 
@@ -263,7 +280,7 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
         path, data, media = insp.image(frame_id)
         headers = {"Cache-Control": "private, max-age=3600"}
         if path is not None:
-            return FileResponse(path, media_type=media, headers=headers)
+            return _WholeFileResponse(path, media_type=media, headers=headers)
         return Response(data, media_type=media, headers=headers)
 
     @app.get("/api/frames/{frame_id}/thumbnail", response_class=Response, responses={**_JPEG, **_ERRORS})
@@ -272,32 +289,42 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
                         headers={"Cache-Control": "private, max-age=3600"})
 
     @app.get("/api/frames/{frame_id}/overlay", response_model=S.Overlay, responses=_ERRORS)
-    def overlay(frame_id: FrameId) -> Response:
+    async def overlay(frame_id: FrameId) -> Response:
         """Everything the page draws on a frame, with the checkpoints' decoder settings: ground truth,
         predicted instances with their skeletons, poses and metrics, peaks, map geometry, timings."""
-        return _json(insp.overlay(frame_id))
+        data = insp.cached("overlay", frame_id)
+        if data is None:
+            data = await run_in_threadpool(insp.overlay_json, frame_id)
+        return Response(data, media_type="application/json")
 
     @app.post("/api/frames/{frame_id}/decode", response_model=S.Prediction, responses=_ERRORS)
-    def decode(frame_id: FrameId, request: Annotated[S.DecodeRequest, Body()]) -> Response:
+    async def decode(frame_id: FrameId, request: Annotated[S.DecodeRequest, Body()]) -> Response:
         """Grouping and PnP re-run on the frame's cached network output with the given settings, per model
         (``models[i]`` for ``Info.models[i]``; the others keep their stored settings)."""
-        return _json(insp.decode(frame_id, request))
+        return _json(await anyio.to_thread.run_sync(functools.partial(insp.decode, frame_id, request),
+                                                    limiter=decode_limiter))
 
     @app.get("/api/frames/{frame_id}/heatmap", response_class=Response, responses={**_PNG, **_ERRORS})
-    def heatmap(frame_id: FrameId, obj_id: ObjId,
-                keypoint: Annotated[int | None, Query(ge=0, le=MAX_KEYPOINTS - 1,
-                                                      description="Omitted: the maximum over "
-                                                      "the object's keypoints.")] = None) -> Response:
+    async def heatmap(frame_id: FrameId, obj_id: ObjId,
+                      keypoint: Annotated[int | None, Query(ge=0, le=MAX_KEYPOINTS - 1,
+                                                            description="Omitted: the maximum over "
+                                                            "the object's keypoints.")] = None) -> Response:
         """A heatmap as an 8-bit grey PNG at map resolution (value x 255); place it with the overlay's
         ``maps[].A_img_map``."""
-        return Response(insp.heatmap_png(frame_id, obj_id, keypoint), media_type="image/png")
+        data = insp.cached("heatmap", frame_id, obj_id, keypoint)
+        if data is None:
+            data = await run_in_threadpool(insp.heatmap_png, frame_id, obj_id, keypoint)
+        return Response(data, media_type="image/png")
 
     @app.get("/api/frames/{frame_id}/paf", response_class=Response, responses={**_PNG, **_ERRORS})
-    def paf(frame_id: FrameId, obj_id: ObjId,
-            edge: Annotated[int | None, Query(ge=0, le=MAX_EDGES - 1, description="Omitted: per cell the edge of the "
-                                              "largest magnitude.")] = None) -> Response:
+    async def paf(frame_id: FrameId, obj_id: ObjId,
+                  edge: Annotated[int | None, Query(ge=0, le=MAX_EDGES - 1, description="Omitted: per cell the edge "
+                                                    "of the largest magnitude.")] = None) -> Response:
         """A PAF as an RGB PNG at map resolution: R = 128 + 127 vx, G = 128 + 127 vy, B = 255 |v|."""
-        return Response(insp.paf_png(frame_id, obj_id, edge), media_type="image/png")
+        data = insp.cached("paf", frame_id, obj_id, edge)
+        if data is None:
+            data = await run_in_threadpool(insp.paf_png, frame_id, obj_id, edge)
+        return Response(data, media_type="image/png")
 
     @app.get("/api/summary", response_model=S.Summary, responses=_ERRORS)
     def summary() -> Response:

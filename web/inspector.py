@@ -25,11 +25,16 @@ from kppaf_web import decoding, encode
 from kppaf_web import schemas as S
 from kppaf_web.errors import Unavailable
 from kppaf_web.frames import FrameRef, Frames
+from kppaf_web.map_cache import ResponseCache
 from kppaf_web.networks import Networks
 from kppaf_web.pose_geometry import load_geometry
 from kppaf_web.scoring import Computed, ScoreBoard, Scorer, metric_thresholds, summary
 
 __all__ = ["Inspector"]
+
+RESPONSE_CACHE_BYTES = 64 << 20
+"""Most bytes of response bodies kept (overlays of scored frames, map PNGs): an overlay is about 7 kB, a map
+PNG 1 to 10 kB, so this keeps thousands of frames."""
 
 _COLOURS = S.Colours(palette=list(PALETTE), ground_truth=GT_COLOUR, passed=PASS_COLOUR, failed=FAIL_COLOUR,
                      axes=list(AXIS_COLOURS))
@@ -96,6 +101,7 @@ class Inspector:
             self.diameters[oid] = m.diameter_mm
         self.scorer = Scorer(self.frames, geometry, nets.specs, self.models, min_visib=min_visib, cache=cache)
         self.board = ScoreBoard(self.refs, self._compute_default, keep=cache and self.source != "ground_truth")
+        self.responses = ResponseCache(RESPONSE_CACHE_BYTES) if cache else None
 
     # -- frames --------------------------------------------------------------------------------------------
 
@@ -148,14 +154,38 @@ class Inspector:
     # -- network maps --------------------------------------------------------------------------------------
 
     def heatmap_png(self, frame_id: str, obj_id: int, keypoint: int | None = None) -> bytes:
-        """The heatmap of one keypoint of an object, or the maximum over its keypoints (``encode.heatmap_png``)."""
-        hm, _ = self.networks.of_object(self.ref(frame_id), obj_id)
-        return encode.heatmap_png(hm, keypoint, obj_id=obj_id)
+        """The heatmap of one keypoint of an object, or the maximum over its keypoints (``encode.heatmap_png``);
+        kept (a frame's maps do not change)."""
+        def make() -> bytes:
+            hm, _ = self.networks.of_object(self.ref(frame_id), obj_id)
+            return encode.heatmap_png(hm, keypoint, obj_id=obj_id)
+
+        return self._kept(("heatmap", frame_id, obj_id, keypoint), make)
 
     def paf_png(self, frame_id: str, obj_id: int, edge: int | None = None) -> bytes:
-        """The PAF of one edge, or per cell the strongest edge (``encode.paf_png``)."""
-        _, pf = self.networks.of_object(self.ref(frame_id), obj_id)
-        return encode.paf_png(pf, edge, obj_id=obj_id)
+        """The PAF of one edge, or per cell the strongest edge (``encode.paf_png``); kept."""
+        def make() -> bytes:
+            _, pf = self.networks.of_object(self.ref(frame_id), obj_id)
+            return encode.paf_png(pf, edge, obj_id=obj_id)
+
+        return self._kept(("paf", frame_id, obj_id, edge), make)
+
+    # -- response bodies kept ------------------------------------------------------------------------------
+
+    def cached(self, endpoint: str, frame_id: str, *args) -> bytes | None:
+        """The body that ``overlay_json`` (``endpoint`` "overlay"), ``heatmap_png`` ("heatmap") or ``paf_png``
+        ("paf") gave for these arguments and kept, or None. It computes nothing and never waits for long, so
+        that the server's event loop can answer from it without a worker thread."""
+        return self.responses.get((endpoint, frame_id, *args)) if self.responses is not None else None
+
+    def _kept(self, key: tuple, make) -> bytes:
+        """``make()``'s bytes, kept under ``key`` (the first kept wins; without the cache, made every time)."""
+        data = self.responses.get(key) if self.responses is not None else None
+        if data is None:
+            data = make()
+            if self.responses is not None:
+                data = self.responses.put(key, data)
+        return data
 
     # -- decoding and scoring ------------------------------------------------------------------------------
 
@@ -211,6 +241,17 @@ class Inspector:
         h, w = self.image_hw(ref)
         return S.Overlay(frame=self.summary_of(ref), width=w, height=h, K=ref.frame.K.tolist(),
                          maps=self.networks.map_infos(maps), prediction=pred)
+
+    def overlay_json(self, frame_id: str) -> bytes:
+        """``overlay`` serialised (JSON bytes), kept once the frame is scored: its prediction, stats and map
+        geometry are then fixed for the session (unscored, or without the cache, serialised every time)."""
+        data = self.cached("overlay", frame_id)
+        if data is None:
+            ov = self.overlay(frame_id)
+            data = ov.model_dump_json().encode()
+            if ov.frame.scored and self.responses is not None:
+                data = self.responses.put(("overlay", frame_id), data)
+        return data
 
     def decode(self, frame_id: str, request: S.DecodeRequest) -> S.Prediction:
         """Grouping and PnP re-run on the frame's cached network output with other settings, per model
