@@ -27,7 +27,9 @@ import logging
 import math
 import os
 import re
+import threading
 import types
+from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +38,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from kppaf_core.atomic import atomic_write_text
+from kppaf_core.data.frame_index import FrameIndex
 from kppaf_core.geometry import rigid
 
 if TYPE_CHECKING:
@@ -397,6 +400,279 @@ class _SceneFiles:
 
 
 # ----------------------------------------------------------------------------------------------------------
+# The lazy index behind BopDataset.frame_index: scene tables scanned, not parsed; one frame's entries parsed
+# when the frame is asked for.
+
+# A top-level key of a scene table: an image id. Nested keys are names (cam_K, obj_id, ...), never digits.
+_IMAGE_KEY_RE = re.compile(rb'"(\d+)"\s*:')
+# Image ids and every obj_id's value as written (checked to be plain integers after the scan).
+_GT_TOKEN_RE = re.compile(rb'"(\d+)"\s*:|"obj_id"\s*:\s*([^,}\s]*)')
+_FRAMES_KEPT = 1024  # frames built and kept per split (about 7 kB each with five instances)
+
+
+def _plain_table(path: Path, last: bytes) -> bytes | None:
+    """The bytes of a scene table when they look like one JSON object of bop_toolkit's plain kind: ``{``
+    first, ``}`` last and before it the ``last`` character of the last image's entry (``]`` for a list of
+    instances, ``}`` for a camera); or ``{}``. Else None: the caller then parses it in full, which names
+    any fault as ``frames()`` does."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: file not found") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read: {e}") from e
+    head, tail = data[:64].lstrip(), data[-64:].rstrip()  # the ends only: a copy of the whole costs
+    if not (head.startswith(b"{") and tail.endswith(b"}")):
+        return None
+    before = tail[:-1].rstrip()
+    if before.endswith(last) or (before.endswith(b"{") and data.strip() == b"{}"):
+        return data
+    return None
+
+
+def _key_ids(keys: list[bytes]) -> np.ndarray:
+    """``(n,) int64`` of image-id keys as bytes."""
+    return np.array(keys, dtype=np.bytes_).astype(np.int64) if len(keys) else np.zeros(0, np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class _SceneScan:
+    """What the index holds of a scene: ``im_ids (N,)`` ascending, ``counts (N,)`` instances per image and
+    ``obj_ids`` (sum of counts) in image then ``gt_id`` order; ``frames``: the scene built in full, when its
+    tables had to be parsed."""
+
+    im_ids: np.ndarray
+    counts: np.ndarray
+    obj_ids: np.ndarray
+    frames: dict[int, Frame] | None = None
+
+
+def _gt_entries(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """From ``scene_gt.json``'s text: ``gt_ids (G,)`` its image ids in file order, ``per_entry (G,)`` their
+    instance counts and ``objs (M,)`` every obj_id in file order; None when the text is not of the plain
+    kind (an obj_id that is not a plain integer, one outside any image's list, an image listed twice)."""
+    tokens = np.array(_GT_TOKEN_RE.findall(data), dtype=np.bytes_).reshape(-1, 2)  # (T, 2)
+    is_key = tokens[:, 0] != b""  # (T,) image ids; the others are obj_ids
+    values = tokens[~is_key, 1]
+    if len(values) and not (is_key[0] and np.char.isdigit(values).all()):
+        return None
+    gt_ids = tokens[is_key, 0].astype(np.int64)  # (G,)
+    if len(np.unique(gt_ids)) != len(gt_ids):
+        return None
+    owner = np.cumsum(is_key)[~is_key] - 1  # (M,) each instance's entry
+    return gt_ids, np.bincount(owner, minlength=len(gt_ids)), values.astype(np.int32)
+
+
+def _scan_gt(path: Path, cam_ids: np.ndarray, cam_path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per image of ``cam_ids`` (ascending), its instance count ``(N,)`` and every obj_id (image then
+    ``gt_id`` order), from ``scene_gt.json``'s text; None when the text is not of the plain kind. An image
+    of scene_gt.json that scene_camera.json does not list is an error, as in ``frames()``."""
+    data = _plain_table(path, b"]")
+    found = _gt_entries(data) if data is not None else None
+    if found is None:
+        return None
+    gt_ids, per_entry, objs = found
+    missing = np.setdiff1d(gt_ids, cam_ids)
+    if len(missing):
+        raise _fail(path, repr(str(missing[0])), f"image not listed in {cam_path.name}")
+    starts = np.cumsum(per_entry) - per_entry  # (G,) each entry's first instance
+    entry = np.full(len(cam_ids), -1, dtype=np.int64)  # (N,) each camera image's gt entry, -1: none
+    entry[np.searchsorted(cam_ids, gt_ids)] = np.arange(len(gt_ids))  # gt_ids are a subset of cam_ids
+    has = entry >= 0
+    counts = np.zeros(len(cam_ids), dtype=np.int64)
+    counts[has] = per_entry[entry[has]]
+    first = np.repeat(np.where(has, starts[np.maximum(entry, 0)] if len(gt_ids) else 0, 0), counts)
+    within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return counts, objs[first + within]
+
+
+class _Table:
+    """Where each image's entry lies in one scene table, found once; ``entry(im_id)`` parses that entry
+    only (the whole table when its text is not of the plain kind, which names any fault)."""
+
+    def __init__(self, path: Path, last: bytes) -> None:
+        self.path = path
+        self.full: dict[str, Any] | None = None
+        data = _plain_table(path, last)
+        matches = list(_IMAGE_KEY_RE.finditer(data)) if data is not None else []
+        self.ids = _key_ids([m.group(1) for m in matches])
+        self.starts = np.array([m.start() for m in matches] + [len(data or b"")], dtype=np.int64)
+        self.order = np.argsort(self.ids, kind="stable")
+        if data is None or len(np.unique(self.ids)) != len(self.ids):
+            self._parse_all()
+
+    def _parse_all(self) -> None:
+        self.full = _mapping(_load_json(self.path), self.path, None)
+
+    def image_ids(self) -> np.ndarray:
+        """``(n,)`` every image id of the table."""
+        if self.full is not None:
+            return _key_ids([k.encode() for k in self.full if k.strip().isdigit()])
+        return self.ids
+
+    def entry(self, im_id: int) -> tuple[str, Any] | None:
+        """``(key as written, value)`` of image ``im_id``, or None when the table has no entry for it."""
+        if self.full is not None:
+            return next(((k, v) for k, v in self.full.items() if k.strip().isdigit() and int(k) == im_id), None)
+        j = int(np.searchsorted(self.ids[self.order], im_id))
+        if j >= len(self.ids) or self.ids[self.order[j]] != im_id:
+            return None
+        n = int(self.order[j])
+        with open(self.path, "rb") as f:
+            f.seek(int(self.starts[n]))
+            body = f.read(int(self.starts[n + 1] - self.starts[n])).rstrip()
+        body = body[:-1] if body.endswith(b"," if n + 1 < len(self.ids) else b"}") else b""
+        try:
+            one = json.loads(b"{" + body + b"}")
+        except (json.JSONDecodeError, RecursionError, UnicodeDecodeError):
+            one = None
+        if not (isinstance(one, dict) and len(one) == 1):
+            self._parse_all()  # raises with the line and column of the fault, or reads a table of another kind
+            return self.entry(im_id)
+        ((key, value),) = one.items()
+        return key, value
+
+
+class _FolderFiles:
+    """The image files of one folder of a scene by stem, as ``_SceneFiles`` finds them: listed once; where
+    every image name ends in a lower-case extension only the folder is kept, and a frame's file is found
+    by trying the extensions in ``_IMAGE_EXTS`` order."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.stems: dict[str, Path] | None = None
+        self.any = False
+        try:
+            with os.scandir(folder) as entries:
+                exts = {os.path.splitext(e.name)[1] for e in entries}
+        except (FileNotFoundError, NotADirectoryError):
+            return
+        images = {e for e in exts if e.lower() in _IMAGE_EXTS}
+        self.any = bool(images)
+        if any(e != e.lower() for e in images):
+            self.stems = _SceneFiles._stems(folder)
+
+    def get(self, stem: str) -> Path | None:
+        if self.stems is not None:
+            return self.stems.get(stem)
+        if self.any:
+            for ext in _IMAGE_EXTS:
+                path = self.folder / (stem + ext)
+                if os.path.lexists(path):
+                    return path
+        return None
+
+
+class _ProbedFiles:
+    """A scene's image folders (``_SceneFiles``' attributes) without a ``Path`` per file."""
+
+    def __init__(self, scene_dir: Path) -> None:
+        rgb = _FolderFiles(scene_dir / "rgb")
+        self.rgb = rgb if rgb.any else _FolderFiles(scene_dir / "gray")
+        self.depth = _FolderFiles(scene_dir / "depth")
+        self.mask = _FolderFiles(scene_dir / "mask")
+        self.mask_visib = _FolderFiles(scene_dir / "mask_visib")
+
+
+class _LazySplit:
+    """The frames of one split of a ``BopDataset``, built one at a time (``FrameIndex``' loader): each scene
+    scanned once, its tables' entry positions and image folders found at its first frame, the last
+    ``_FRAMES_KEPT`` frames built kept. Thread-safe."""
+
+    def __init__(self, dataset: "BopDataset", split: str) -> None:
+        self.dataset = dataset
+        self.split = split
+        self._scans: dict[int, _SceneScan] = {}
+        self._scene_dirs: dict[int, Path] = {}
+        self._tables: dict[tuple[int, str], _Table | None] = {}
+        self._files: dict[int, _ProbedFiles] = {}
+        self._kept: OrderedDict[tuple[int, int], Frame] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:  # for a DataLoader's worker processes: no lock, nothing kept
+        state = dict(self.__dict__)
+        state.update(_tables={}, _files={}, _kept=OrderedDict(), _lock=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+    def scan(self, scene_id: int, scene_dir: Path) -> _SceneScan:
+        """The scene's image ids and obj_ids, from its tables' text (parsed in full only when not plain)."""
+        cam_path, gt_path = scene_dir / "scene_camera.json", scene_dir / "scene_gt.json"
+        cam = _plain_table(cam_path, b"}")
+        cam_ids = np.sort(_key_ids(_IMAGE_KEY_RE.findall(cam))) if cam is not None else None
+        found = None
+        if cam_ids is not None and len(np.unique(cam_ids)) == len(cam_ids) and (len(cam_ids) or cam.strip() == b"{}"):
+            if gt_path.is_file():
+                found = _scan_gt(gt_path, cam_ids, cam_path)
+            else:
+                self.dataset._warn_no_gt(self.split, scene_id, gt_path)
+                found = (np.zeros(len(cam_ids), np.int64), np.zeros(0, np.int32))
+        if found is None:
+            frames = {f.im_id: f for f in self.dataset._scene_frames(self.split, scene_id, scene_dir, None)}
+            scan = _SceneScan(np.array(list(frames), dtype=np.int64),
+                              np.array([len(f.instances) for f in frames.values()], dtype=np.int64),
+                              np.array([i.obj_id for f in frames.values() for i in f.instances], dtype=np.int32),
+                              frames)
+        else:
+            scan = _SceneScan(cam_ids, found[0], found[1])
+        with self._lock:
+            self._scans[scene_id] = scan
+            self._scene_dirs[scene_id] = scene_dir
+        return scan
+
+    def __call__(self, scene_id: int, im_id: int) -> Frame:
+        """Frame ``im_id`` of scene ``scene_id`` (scanned before), built from its entries and validated."""
+        with self._lock:
+            frame = self._kept.get((scene_id, im_id))
+            if frame is not None:
+                self._kept.move_to_end((scene_id, im_id))
+                return frame
+            scan = self._scans[scene_id]
+        if scan.frames is not None:
+            return scan.frames[im_id]
+        frame = self._build(scene_id, im_id)
+        with self._lock:
+            self._kept[(scene_id, im_id)] = frame
+            while len(self._kept) > _FRAMES_KEPT:
+                self._kept.popitem(last=False)
+        return frame
+
+    def _table(self, scene_id: int, name: str) -> _Table | None:
+        with self._lock:
+            if (scene_id, name) in self._tables:
+                return self._tables[(scene_id, name)]
+        path = self._scene_dirs[scene_id] / name
+        last = b"}" if name == "scene_camera.json" else b"]"
+        table = _Table(path, last) if name == "scene_camera.json" or path.is_file() else None
+        if table is not None and name == "scene_gt_info.json":
+            missing = np.setdiff1d(table.image_ids(), self._table(scene_id, "scene_camera.json").image_ids())
+            if len(missing):
+                raise _fail(path, repr(str(missing[0])), "image not listed in scene_camera.json")
+        with self._lock:
+            return self._tables.setdefault((scene_id, name), table)
+
+    def _build(self, scene_id: int, im_id: int) -> Frame:
+        scene_dir = self._scene_dirs[scene_id]
+        key, cam = self._table(scene_id, "scene_camera.json").entry(im_id)
+        tables = []
+        for name in ("scene_gt.json", "scene_gt_info.json"):
+            table = self._table(scene_id, name)
+            found = table.entry(im_id) if table is not None else None
+            tables.append(None if table is None else {key: found[1]} if found is not None else {})
+        with self._lock:
+            files = self._files.get(scene_id)
+        if files is None:
+            files = _ProbedFiles(scene_dir)
+            with self._lock:
+                files = self._files.setdefault(scene_id, files)
+        return self.dataset._frame(self.split, scene_id, im_id, key, {key: cam}, tables[0], tables[1], scene_dir,
+                                   files, self.dataset._default_depth_scale(), None)
+
+
+# ----------------------------------------------------------------------------------------------------------
 # Dataset-level records
 
 
@@ -515,6 +791,7 @@ class BopDataset:
         self._models_info: dict[str, Mapping[int, ModelInfo]] = {}
         self._camera: list[Camera | None] = []  # empty until read
         self._warned_no_gt: set[str] = set()  # splits whose missing scene_gt.json was reported
+        self._lazy: dict[str, _LazySplit] = {}  # split -> the loader behind its frame_index()
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: not a folder (expected a BOP dataset root)")
 
@@ -687,6 +964,34 @@ class BopDataset:
         scene_dirs = self._scene_dirs(split, scene_ids)  # validate arguments before the first next()
         return self._iter_frames(split, scene_dirs, None if obj_id is None else int(obj_id))
 
+    def frame_index(self, split: str, scene_ids: Iterable[int] | None = None) -> FrameIndex:
+        """The frames of a split as a ``FrameIndex``: the frames of ``frames(split)``, in its order, listed from
+        each scene's ``scene_camera.json`` image ids and ``scene_gt.json`` obj_ids by a scan of their text (no
+        JSON parse, no image file touched). ``index[i]`` builds frame ``i`` from its own entries of the scene
+        tables, validated as ``frames()`` validates them, and raises the same ``DatasetError`` for a malformed
+        one; its image files are found then. A table that is not of bop_toolkit's plain kind (unbalanced
+        brackets, obj_ids that are not plain integers, ...) is parsed in full here instead."""
+        scene_dirs = self._scene_dirs(split, scene_ids)
+        loader = self._lazy.setdefault(split, _LazySplit(self, split))
+        scans = [loader.scan(scene_id, scene_dir) for scene_id, scene_dir in scene_dirs]
+        counts = np.concatenate([sc.counts for sc in scans]) if scans else np.zeros(0, np.int64)
+        return FrameIndex(
+            split,
+            np.concatenate([np.full(len(sc.im_ids), scene_id) for (scene_id, _), sc in zip(scene_dirs, scans)]
+                           ) if scans else np.zeros(0, np.int64),
+            np.concatenate([sc.im_ids for sc in scans]) if scans else np.zeros(0, np.int64),
+            np.concatenate([[0], np.cumsum(counts)]),
+            np.concatenate([sc.obj_ids for sc in scans]) if scans else np.zeros(0, np.int32),
+            loader,
+        )
+
+    def _warn_no_gt(self, split: str, scene_id: int, gt_path: Path) -> None:
+        if split not in self._warned_no_gt:
+            # Once per split: BOP's test sets without ground truth have many such scenes.
+            self._warned_no_gt.add(split)
+            _LOG.warning("%s: absent: the frames of scene %d (and of any other scene of split %r without one) "
+                         "have no ground truth", gt_path, scene_id, split)
+
     def _iter_frames(self, split: str, scene_dirs: list[tuple[int, Path]], obj_id: int | None) -> Iterator[Frame]:
         for scene_id, scene_dir in scene_dirs:
             yield from self._scene_frames(split, scene_id, scene_dir, obj_id)
@@ -702,11 +1007,8 @@ class BopDataset:
         cameras = _mapping(_load_json(cam_path), cam_path, None)
         gts = _mapping(_load_json(gt_path), gt_path, None) if gt_path.is_file() else None
         infos = _mapping(_load_json(info_path), info_path, None) if info_path.is_file() else None
-        if gts is None and split not in self._warned_no_gt:
-            # Once per split: BOP's test sets without ground truth have many such scenes.
-            self._warned_no_gt.add(split)
-            _LOG.warning("%s: absent: the frames of scene %d (and of any other scene of split %r without one) "
-                         "have no ground truth", gt_path, scene_id, split)
+        if gts is None:
+            self._warn_no_gt(split, scene_id, gt_path)
         for path, table in ((gt_path, gts), (info_path, infos)):
             if table is not None:
                 for key in table:
@@ -717,38 +1019,50 @@ class BopDataset:
         _LOG.debug("%s: %d frames", scene_dir, len(cameras))
 
         for im_id, key in sorted((_id_key(k, cam_path), k) for k in cameras):
-            instances: tuple[Instance, ...] = ()
-            if gts is not None:
-                instances = self._instances(im_id, key, gts, gt_path, infos, info_path, files, obj_id)
-                if obj_id is not None and not instances:
-                    continue
-            cam = _mapping(cameras[key], cam_path, repr(key))
-            K = _numbers(_require(cam, "cam_K", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_K").reshape(3, 3)
-            if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0):
-                raise _fail(cam_path, f"{key!r}.cam_K", f"not a pinhole camera matrix ({K.reshape(-1).tolist()}): "
-                            "fx and fy must be positive and the last row 0 0 1")
-            scale = default_scale
-            if "depth_scale" in cam:
-                scale = _number(cam["depth_scale"], cam_path, f"{key!r}.depth_scale")
-                if scale <= 0:
-                    raise _fail(cam_path, f"{key!r}.depth_scale", f"expected a positive number, got {scale!r}")
-            T_cam_world = None
-            if "cam_R_w2c" in cam or "cam_t_w2c" in cam:
-                R = _numbers(_require(cam, "cam_R_w2c", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_R_w2c")
-                t = _numbers(_require(cam, "cam_t_w2c", cam_path, repr(key)), 3, cam_path, f"{key!r}.cam_t_w2c")
-                T_cam_world = rigid(R.reshape(3, 3), t)
-            stem = f"{im_id:06d}"
-            yield Frame(
-                split=split,
-                scene_id=scene_id,
-                im_id=im_id,
-                K=K,
-                depth_scale=scale,
-                rgb_path=files.rgb.get(stem),
-                depth_path=files.depth.get(stem),
-                instances=instances,
-                T_cam_world=T_cam_world,
-            )
+            frame = self._frame(split, scene_id, im_id, key, cameras, gts, infos, scene_dir, files, default_scale,
+                                obj_id)
+            if frame is not None:
+                yield frame
+
+    def _frame(self, split: str, scene_id: int, im_id: int, key: str, cameras: dict[str, Any],
+               gts: dict[str, Any] | None, infos: dict[str, Any] | None, scene_dir: Path, files: _SceneFiles,
+               default_scale: float | None, obj_id: int | None) -> Frame | None:
+        """Frame ``key`` of a scene from its entries in the scene's tables (each holding at least that key),
+        validated; None when ``obj_id`` is given and the frame has no instance of it."""
+        cam_path = scene_dir / "scene_camera.json"
+        instances: tuple[Instance, ...] = ()
+        if gts is not None:
+            instances = self._instances(im_id, key, gts, scene_dir / "scene_gt.json", infos,
+                                        scene_dir / "scene_gt_info.json", files, obj_id)
+            if obj_id is not None and not instances:
+                return None
+        cam = _mapping(cameras[key], cam_path, repr(key))
+        K = _numbers(_require(cam, "cam_K", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_K").reshape(3, 3)
+        if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0):
+            raise _fail(cam_path, f"{key!r}.cam_K", f"not a pinhole camera matrix ({K.reshape(-1).tolist()}): "
+                        "fx and fy must be positive and the last row 0 0 1")
+        scale = default_scale
+        if "depth_scale" in cam:
+            scale = _number(cam["depth_scale"], cam_path, f"{key!r}.depth_scale")
+            if scale <= 0:
+                raise _fail(cam_path, f"{key!r}.depth_scale", f"expected a positive number, got {scale!r}")
+        T_cam_world = None
+        if "cam_R_w2c" in cam or "cam_t_w2c" in cam:
+            R = _numbers(_require(cam, "cam_R_w2c", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_R_w2c")
+            t = _numbers(_require(cam, "cam_t_w2c", cam_path, repr(key)), 3, cam_path, f"{key!r}.cam_t_w2c")
+            T_cam_world = rigid(R.reshape(3, 3), t)
+        stem = f"{im_id:06d}"
+        return Frame(
+            split=split,
+            scene_id=scene_id,
+            im_id=im_id,
+            K=K,
+            depth_scale=scale,
+            rgb_path=files.rgb.get(stem),
+            depth_path=files.depth.get(stem),
+            instances=instances,
+            T_cam_world=T_cam_world,
+        )
 
     @staticmethod
     def _instances(
@@ -812,12 +1126,40 @@ class BopDataset:
             )
         return tuple(instances)
 
+    @staticmethod
+    def _scene_counts(scene_dir: Path) -> tuple[int, dict[int, int]]:
+        """A scene's number of images and instances per obj_id: from a scan of its tables' text when they are
+        of the plain kind, else from the parsed JSON (which names any fault)."""
+        cam_path, gt_path = scene_dir / "scene_camera.json", scene_dir / "scene_gt.json"
+        cam = _plain_table(cam_path, b"}")
+        gt = _plain_table(gt_path, b"]") if gt_path.is_file() else b"{}"
+        if cam is not None and gt is not None:
+            cam_ids = _IMAGE_KEY_RE.findall(cam)
+            found = _gt_entries(gt)
+            if found is not None and (cam_ids or cam.strip() == b"{}"):
+                ids, n = np.unique(found[2], return_counts=True)
+                return len(cam_ids), {int(o): int(c) for o, c in zip(ids, n)}
+        num_frames = len(_mapping(_load_json(cam_path), cam_path, None))
+        counts: dict[int, int] = {}
+        if not gt_path.is_file():
+            return num_frames, counts
+        for key, gt_list in _mapping(_load_json(gt_path), gt_path, None).items():
+            if not isinstance(gt_list, list):
+                raise _fail(gt_path, repr(key), f"expected a list of instances, got {_type_name(gt_list)}")
+            for gt_id, gt in enumerate(gt_list):
+                f = f"{key!r}[{gt_id}]"
+                gt = _mapping(gt, gt_path, f)
+                o = _integer(_require(gt, "obj_id", gt_path, f), gt_path, f"{f}.obj_id")
+                counts[o] = counts.get(o, 0) + 1
+        return num_frames, counts
+
     # -- summary -------------------------------------------------------------------------------------------
 
     def summary(self, split: str | None = None) -> DatasetSummary:
         """Scenes, frames and instances per object of one split, or of every split.
 
-        Counts come from the scene JSON files (frames: ``scene_camera.json``; instances: ``scene_gt.json``);
+        Counts come from the scene JSON files (frames: ``scene_camera.json``; instances: ``scene_gt.json``, read
+        by a scan of their text when they are of bop_toolkit's plain kind, else parsed);
         poses are not validated here, ``frames()`` does that.
         """
         names = self.splits() if split is None else [split]
@@ -827,19 +1169,10 @@ class BopDataset:
             num_frames = 0
             counts: dict[int, int] = {}
             for _, scene_dir in scene_dirs:
-                cam_path = scene_dir / "scene_camera.json"
-                num_frames += len(_mapping(_load_json(cam_path), cam_path, None))
-                gt_path = scene_dir / "scene_gt.json"
-                if not gt_path.is_file():
-                    continue
-                for key, gt_list in _mapping(_load_json(gt_path), gt_path, None).items():
-                    if not isinstance(gt_list, list):
-                        raise _fail(gt_path, repr(key), f"expected a list of instances, got {_type_name(gt_list)}")
-                    for gt_id, gt in enumerate(gt_list):
-                        f = f"{key!r}[{gt_id}]"
-                        gt = _mapping(gt, gt_path, f)
-                        o = _integer(_require(gt, "obj_id", gt_path, f), gt_path, f"{f}.obj_id")
-                        counts[o] = counts.get(o, 0) + 1
+                frames, objs = self._scene_counts(scene_dir)
+                num_frames += frames
+                for o, n in objs.items():
+                    counts[o] = counts.get(o, 0) + n
             summaries.append(SplitSummary(name, len(scene_dirs), num_frames, counts))
         return DatasetSummary(root=self.root, splits=tuple(summaries))
 

@@ -4,7 +4,8 @@ release (``kppaf_core.data.ycbv``).
 Both dataset classes offer what training, evaluation and inspection use: ``layout``, ``name``,
 ``splits()``, ``default_split``, ``frames(split)`` (``Frame`` objects with K, poses in mm, depth in mm and
 visible masks), ``models_info()``, ``obj_ids()``, ``model_path(obj_id)``, ``load_model_mm(obj_id)`` (a
-``trimesh.Trimesh`` in mm) and ``camera()``.
+``trimesh.Trimesh`` in mm) and ``camera()``; ``frame_index(dataset, split)`` lists a split's frames without
+building them where the layout allows (BOP).
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from pathlib import Path
 from typing import Literal, Union
 
 from kppaf_core.data.bop import BopDataset, DatasetError
+from kppaf_core.data.frame_index import FrameIndex
 from kppaf_core.data.ycbv import YcbVideoDataset
 
-__all__ = ["LAYOUTS", "Dataset", "detect_layout", "open_dataset"]
+__all__ = ["LAYOUTS", "Dataset", "detect_layout", "frame_index", "open_dataset"]
 
 Layout = Literal["bop", "ycbv"]
 LAYOUTS: tuple[str, ...] = ("auto", "bop", "ycbv")
@@ -53,3 +55,12 @@ def open_dataset(root: str | os.PathLike[str], *, layout: str = "auto") -> Datas
     if layout == "ycbv":
         return YcbVideoDataset(root)
     return BopDataset(root)
+
+
+def frame_index(dataset: Dataset, split: str) -> FrameIndex:
+    """The frames of ``split`` as a ``FrameIndex``, in ``dataset.frames(split)``'s order: BOP's lazy index
+    (``BopDataset.frame_index``: the scene tables scanned, each frame built when asked for), else the frames
+    built now and indexed (YCB-Video's ``-meta.mat`` files are read per frame anyway)."""
+    if isinstance(dataset, BopDataset):
+        return dataset.frame_index(split)
+    return FrameIndex.of_frames(split, dataset.frames(split))

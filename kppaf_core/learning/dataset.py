@@ -17,6 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from kppaf_core.config import DataConfig, LabelConfig
+from kppaf_core.data.frame_index import FrameIndex
 from kppaf_core.geometry import apply_affine, compose, project
 from kppaf_core.learning.labels import label_visibility, render_labels_multi
 
@@ -163,6 +164,15 @@ def frame_keypoints(frame: "Frame", spec: ObjectSpec, *, R_aug_cam: np.ndarray |
     return uv, z, [i.gt_id for i in insts]
 
 
+def training_frames(dataset, split: str, obj_ids: Sequence[int]) -> FrameIndex:
+    """The frames of ``split`` that show one of ``obj_ids``, as a ``FrameIndex`` (``layout.frame_index``): on a
+    BOP dataset listed from the scene tables' text in seconds for YCB-V's 113k frames, each frame built (and
+    its files found) only when its sample is drawn."""
+    from kppaf_core.data.layout import frame_index
+
+    return frame_index(dataset, split).having(obj_ids)
+
+
 class PoseDataset:
     """A map-style dataset (usable with ``torch.utils.data.DataLoader``) of training samples.
 
@@ -178,7 +188,8 @@ class PoseDataset:
             raise ValueError(f"input_hw {data.input_hw} must be multiples of the stride {labels.stride}")
         if not objects:
             raise ValueError("at least one object class is needed")
-        self.frames = list(frames)
+        # A FrameIndex stays one (each frame built when its sample is drawn); other sequences are copied.
+        self.frames = frames if isinstance(frames, FrameIndex) else list(frames)
         self.objects = list(objects)
         self.data = data
         self.labels = labels

@@ -194,9 +194,11 @@ def surface_offset(mesh, pts_mm: np.ndarray, *, iterations: int = 30) -> tuple[n
     return best_t, best_r
 
 
-def training_frames(dataset, cfg: RunConfig) -> list:
-    """The frames of ``cfg.train_split`` that show one of the run's objects."""
-    return [f for f in dataset.frames(cfg.train_split) if any(i.obj_id in cfg.obj_ids for i in f.instances)]
+def training_frames(dataset, cfg: RunConfig) -> Sequence:
+    """The frames of ``cfg.train_split`` that show one of the run's objects (a lazy ``FrameIndex``)."""
+    from kppaf_core.learning.dataset import training_frames as frames_showing
+
+    return frames_showing(dataset, cfg.train_split, cfg.obj_ids)
 
 
 def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | None = None, bn_frames: int = 256,
