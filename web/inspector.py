@@ -16,8 +16,12 @@ Predictions come from one or more checkpoints, from a BOP results CSV (poses onl
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal, Sequence
+
+import numpy as np
 
 from kppaf_core.evaluation.overlay import AXIS_COLOURS, FAIL_COLOUR, GT_COLOUR, PALETTE, PASS_COLOUR, edge_colours
 from kppaf_core.geometry import BOX_EDGES
@@ -38,6 +42,38 @@ PNG 1 to 10 kB, so this keeps thousands of frames."""
 
 _COLOURS = S.Colours(palette=list(PALETTE), ground_truth=GT_COLOUR, passed=PASS_COLOUR, failed=FAIL_COLOUR,
                      axes=list(AXIS_COLOURS))
+
+
+class _LazyGeometry(Mapping):
+    """obj_id -> ``ObjectGeometry`` (``load_geometry``) of the objects with a model file, each mesh read at its
+    first use, so that a session starts without reading (or importing trimesh for) any mesh. A missing model
+    file of a ``required`` object raises here at once. Thread-safe."""
+
+    def __init__(self, dataset, obj_ids: Sequence[int], *, required: Sequence[int]) -> None:
+        for oid in required:
+            dataset.model_path(oid)  # DatasetError naming the file
+        self._dataset = dataset
+        self._obj_ids = list(obj_ids)
+        self._required = list(required)
+        self._loaded: dict[int, object | None] = {}  # obj_id -> its geometry, None: no model file
+        self._lock = threading.Lock()
+
+    def __getitem__(self, obj_id: int):
+        if obj_id not in self._obj_ids:
+            raise KeyError(obj_id)
+        with self._lock:
+            if obj_id not in self._loaded:
+                self._loaded[obj_id] = load_geometry(self._dataset, [obj_id], required=self._required).get(obj_id)
+            geometry = self._loaded[obj_id]
+        if geometry is None:
+            raise KeyError(obj_id)
+        return geometry
+
+    def __iter__(self):
+        return (oid for oid in self._obj_ids if oid in self)
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
 
 
 class Inspector:
@@ -80,14 +116,14 @@ class Inspector:
             "checkpoints" if self.networks else "results" if results is not None else "ground_truth")
 
         nets = self.networks
-        gt_objs = {i.obj_id for r in self.refs for i in r.frame.instances}
+        gt_objs = set(self.frames.obj_ids())  # from the frame index: no frame is built
         pred_objs = set(nets.net_of) | {p.obj_id for rows in (self._results or {}).values() for p in rows}
         self.obj_ids = sorted(gt_objs | pred_objs)
         self.scored_obj_ids = sorted(pred_objs)
         sym = {o.obj_id: o.symmetric for o in nets.specs.values()}
         self.models = (object_models(self.dataset, self.scored_obj_ids, convention=convention,
                                      symmetric_by_keypoints=sym) if self.scored_obj_ids else {})
-        geometry = load_geometry(self.dataset, self.obj_ids, required=self.scored_obj_ids)
+        geometry = _LazyGeometry(self.dataset, self.obj_ids, required=self.scored_obj_ids)
         self.names = {oid: f"obj {oid}" for oid in self.obj_ids}
         if self.dataset.name == "ycbv":
             from kppaf_core.evaluation.metrics import YCBV_OBJECT_NAMES
@@ -101,12 +137,16 @@ class Inspector:
             self.diameters[oid] = m.diameter_mm
         self.scorer = Scorer(self.frames, geometry, nets.specs, self.models, min_visib=min_visib, cache=cache)
         self.board = ScoreBoard(self.refs, self._compute_default, keep=cache and self.source != "ground_truth")
+        self._positions: dict[str, int] = {}  # scored frame id -> position, for the order by error
+        self._order: tuple[tuple, np.ndarray] | None = None  # the last order by error and what it was of
+        self._order_lock = threading.Lock()
         self.responses = ResponseCache(RESPONSE_CACHE_BYTES) if cache else None
 
     # -- frames --------------------------------------------------------------------------------------------
 
     @property
-    def refs(self) -> list[FrameRef]:
+    def refs(self) -> Sequence[FrameRef]:
+        """The session's frames in order (each ``FrameRef`` made when asked for)."""
         return self.frames.refs
 
     @property
@@ -126,30 +166,56 @@ class Inspector:
         return self.frames.image_hw(ref)
 
     def summary_of(self, ref: FrameRef) -> S.FrameSummary:
-        f = ref.frame
+        """The frame's line in the list, from the frame index and the score board (no frame is built)."""
+        objs = ref.objects()
         st = self.board.stats(ref.id)
         return S.FrameSummary(
-            id=ref.id, split=f.split, scene_id=f.scene_id, im_id=f.im_id,
-            obj_ids=sorted({i.obj_id for i in f.instances}), num_gt=len(f.instances), scored=st is not None,
+            id=ref.id, split=ref.split, scene_id=ref.scene_id, im_id=ref.im_id,
+            obj_ids=sorted({int(o) for o in objs}), num_gt=len(objs), scored=st is not None,
             num_pred=st.num_pred if st else None, failed=st.failed if st else None,
             missed=st.missed if st else None, error=st.error if st else None)
 
     def frame_list(self, *, obj_id: int | None = None, sort: Literal["id", "error"] = "id", offset: int = 0,
                    limit: int = 1000) -> S.FrameList:
-        refs = self.refs
-        if obj_id is not None:
-            refs = [r for r in refs if any(i.obj_id == obj_id for i in r.frame.instances)]
-        items = [self.summary_of(r) for r in refs]
+        """One page of the frame list: ``limit`` frames from ``offset`` of the frames showing ``obj_id`` (all
+        without), in id order or by error. Only the page's frames are summarised."""
+        selected = self.frames.showing(obj_id) if obj_id is not None else None  # positions, ascending
+        total = len(self.frames) if selected is None else len(selected)
         if sort == "error":
-            # Failures first: frames with more failing instances, then the worst error; unscored last.
-            def key(s: S.FrameSummary):
-                if not s.scored:
-                    return (2, 0, 0.0)
-                return (0 if (s.failed or 0) > 0 else 1, -(s.failed or 0), -(s.error if s.error is not None else -1.0))
+            page = self._error_order(selected)[offset : offset + limit]
+        elif selected is not None:
+            page = selected[offset : offset + limit]
+        else:
+            page = range(min(offset, total), min(offset + limit, total))
+        return S.FrameList(total=total, scored=self.num_scored(), num_frames=self.num_frames, offset=offset,
+                           frames=[self.summary_of(self.frames.at(int(p))) for p in page])
 
-            items.sort(key=key)  # stable: ties keep the id order
-        return S.FrameList(total=len(items), scored=self.num_scored(), num_frames=self.num_frames, offset=offset,
-                           frames=items[offset : offset + limit])
+    def _error_order(self, selected: np.ndarray | None) -> np.ndarray:
+        """Positions of the frames (all, or ``selected``) by error: the frames scored so far first, failures
+        first (more failing instances, then the worst error), passing frames by their worst error; ties and the
+        unscored frames after them in id order. Kept until the board or the selection changes."""
+        stats = self.board.scored_stats()
+        key = (len(stats), None if selected is None else id(selected))
+        with self._order_lock:
+            if self._order is not None and self._order[0] == key:
+                return self._order[1]
+        keyed = []
+        for fid, st in stats.items():
+            pos = self._positions.get(fid)
+            if pos is None:
+                pos = self._positions.setdefault(fid, self.frames.position(fid))
+            keyed.append((0 if st.failed > 0 else 1, -st.failed, -(st.error if st.error is not None else -1.0), pos))
+        keyed.sort()
+        scored = np.array([k[3] for k in keyed], dtype=np.int64)
+        is_scored = np.zeros(len(self.frames), dtype=bool)
+        is_scored[scored] = True
+        if selected is not None:
+            scored = scored[np.isin(scored, selected)]
+        rest = np.flatnonzero(~is_scored) if selected is None else selected[~is_scored[selected]]
+        order = np.concatenate([scored, rest])
+        with self._order_lock:
+            self._order = (key, order)
+        return order
 
     # -- network maps --------------------------------------------------------------------------------------
 

@@ -195,7 +195,7 @@ class ScoreBoard:
     """
 
     def __init__(self, refs: Sequence[FrameRef], compute: Callable[[FrameRef], Computed], *, keep: bool) -> None:
-        self.refs = list(refs)
+        self.refs = refs  # not copied: a session's refs are a view that makes each FrameRef when asked for
         self._compute = compute
         self.keep = keep
         self._lock = threading.Lock()
@@ -236,6 +236,11 @@ class ScoreBoard:
     def num_scored(self) -> int:
         with self._lock:
             return len(self._done)
+
+    def scored_stats(self) -> dict[str, FrameStats]:
+        """frame id -> stats of every frame scored so far (a copy)."""
+        with self._lock:
+            return {fid: done[1] for fid, done in self._done.items()}
 
     def scored(self) -> tuple[list[FrameRef], list]:
         """The frames scored so far (in ``refs`` order) and all their scores."""

@@ -1,5 +1,5 @@
-// The frame browser: the list (thumbnails, pass/fail badges, filter, sort), keyboard navigation, and
-// loading a frame's overlay and image.
+// The frame browser: the list (thumbnails, pass/fail badges, filter, sort; fetched a page at a time),
+// keyboard navigation, and loading a frame's overlay and image.
 
 import { getJSON, loadBitmap, tracked } from "./api.js";
 import { resize } from "./canvas.js";
@@ -7,32 +7,99 @@ import { followObjects, paramsAreDefault, requestDecode } from "./decoder.js";
 import { $, S, el, setStatus } from "./state.js";
 import { refreshMaps, renderPanels } from "./view.js";
 
-/** Load the frame list (filter and sort of the controls); opts.first: select its first frame (a new order
- * starts at its top), else keep the selected frame wherever it moved. */
-export async function loadFrames(opts) {
-  const q = new URLSearchParams({ sort: $("sort").value, limit: "5000" });
+// The list holds the first pages of the current order (filter and sort), PAGE frames at a time: scrolling
+// to its end (or "more") fetches the next page, so that a dataset of 100,000 frames is never sent whole.
+export const PAGE = 200;
+const MAX_LIMIT = 5000; // the server's largest page
+
+/** The frames [offset, offset + count) of the current order, fetched in pages of at most MAX_LIMIT. */
+async function fetchRange(offset, count) {
+  const q = new URLSearchParams({ sort: $("sort").value });
   if ($("obj-filter").value) q.set("obj_id", $("obj-filter").value);
+  let frames = [];
   let list;
-  try {
+  do {
+    q.set("offset", String(offset + frames.length));
+    q.set("limit", String(Math.min(MAX_LIMIT, count - frames.length)));
     list = await tracked(getJSON(`/api/frames?${q}`));
+    frames = frames.concat(list.frames);
+  } while (frames.length < count && frames.length < list.total - offset && list.frames.length);
+  return { list, frames };
+}
+
+function showCount() {
+  const loaded = S.frames.length;
+  $("frame-count").textContent = `${S.total} frames` + (loaded < S.total ? ` (the first ${loaded} listed)` : "") +
+    (S.info.source !== "ground_truth" ? `, ${S.scored}/${S.numFrames} scored` : "");
+  $("more-frames").hidden = loaded >= S.total;
+}
+
+/** Load the frame list (filter and sort of the controls) again: as many frames as are listed now (the poll
+ * refreshes their badges and order), or its first page (opts.first: a new order, its first frame selected;
+ * opts.reset: a new filter). Else the selected frame is kept wherever it moved. */
+export async function loadFrames(opts) {
+  const fresh = opts && (opts.first || opts.reset);
+  const seq = ++S.listSeq;
+  let got;
+  try {
+    got = await fetchRange(0, fresh ? PAGE : Math.max(PAGE, S.frames.length));
   } catch (e) { setStatus(e.message, true); return; }
-  const currentId = S.current >= 0 && S.frames[S.current] ? S.frames[S.current].id : null;
-  S.frames = list.frames;
-  S.scored = list.scored;
-  S.numFrames = list.num_frames;
-  $("frame-count").textContent = `${list.total} frames` +
-    (list.frames.length < list.total ? ` (the first ${list.frames.length} listed)` : "") +
-    (S.info.source !== "ground_truth" ? `, ${list.scored}/${list.num_frames} scored` : "");
+  if (seq !== S.listSeq) return; // a newer load replaced this one
+  const currentId = S.overlay ? S.overlay.frame.id : null;
+  S.frames = got.frames;
+  S.total = got.list.total;
+  S.scored = got.list.scored;
+  S.numFrames = got.list.num_frames;
+  showCount();
   renderList();
   if (!S.frames.length) { S.current = -1; return; }
   const first = opts && opts.first;
   let idx = currentId && !first ? S.frames.findIndex((f) => f.id === currentId) : first ? 0 : -1;
+  if (idx < 0 && currentId && !fresh) { S.current = -1; highlight(); return; } // moved beyond the listed pages
   const hash = new URLSearchParams(location.hash.slice(1)).get("frame");
-  if (idx < 0 && hash) idx = S.frames.findIndex((f) => f.id === hash);
+  if (idx < 0 && hash && !S.overlay) idx = await findListed(hash); // the page opened on a frame's address
   if (idx < 0) idx = 0;
   if (S.overlay && S.overlay.frame.id === S.frames[idx].id) S.current = idx; // same frame, maybe moved
   else await selectFrame(idx);
   highlight(first);
+}
+
+/** The index of frame `id` in the list, fetching further pages for it up to MAX_LIMIT frames; -1 if not. */
+async function findListed(id) {
+  let idx = S.frames.findIndex((f) => f.id === id);
+  while (idx < 0 && S.frames.length < Math.min(S.total, MAX_LIMIT) && await loadMore()) {
+    idx = S.frames.findIndex((f) => f.id === id);
+  }
+  return idx;
+}
+
+/** Fetch the next page of the list and append it; false when there is none (or the list was reloaded). */
+export async function loadMore() {
+  if (S.loadingMore || S.frames.length >= S.total) return false;
+  S.loadingMore = true;
+  const seq = S.listSeq;
+  let got;
+  try {
+    got = await fetchRange(S.frames.length, PAGE);
+  } catch (e) {
+    setStatus(e.message, true);
+    return false;
+  } finally {
+    S.loadingMore = false;
+  }
+  if (seq !== S.listSeq) return false;
+  S.frames = S.frames.concat(got.frames);
+  S.total = got.list.total;
+  S.scored = got.list.scored;
+  showCount();
+  renderList();
+  return got.frames.length > 0;
+}
+
+/** Fetch more when the list is scrolled near its end, or does not fill its box. */
+export function onListScroll() {
+  const ol = $("frame-list");
+  if (ol.scrollTop + ol.clientHeight >= ol.scrollHeight - 2 * 56) loadMore();
 }
 
 function badge(f) {
@@ -42,30 +109,39 @@ function badge(f) {
   return el("span", { class: "badge ok" }, f.num_gt ? "pass" : "no gt");
 }
 
+function itemKey(f) { return `${f.id} ${f.scored} ${f.failed}`; }
+
+/** The list's items brought up to S.frames: an item is made anew only where its frame or badge changed. */
 function renderList() {
-  const key = JSON.stringify(S.frames.map((f) => [f.id, f.scored, f.failed]));
-  if (key === S.listKey) return;
-  S.listKey = key;
   const ol = $("frame-list");
-  ol.replaceChildren();
+  const items = ol.children;
   S.frames.forEach((f, i) => {
-    const li = el("li", { "data-id": f.id, title: f.id });
+    const old = items[i];
+    if (old && old.dataset.key === itemKey(f)) return;
+    const li = el("li", { "data-id": f.id, "data-key": itemKey(f), title: f.id });
     const img = el("img", { src: `/api/frames/${f.id}/thumbnail`, loading: "lazy", alt: "" });
     const text = el("span", { class: "frame-label" }, `${f.split} scene ${f.scene_id}\nimage ${f.im_id}`);
     li.append(img, text, badge(f));
     li.addEventListener("click", () => selectFrame(i));
-    ol.append(li);
+    if (old) ol.replaceChild(li, old); else ol.append(li);
   });
-  highlight();
+  while (items.length > S.frames.length) ol.lastElementChild.remove();
+  markCurrent(); // not scrolled: a page appended while the list is scrolled down leaves it where it is
+  if (ol.scrollHeight <= ol.clientHeight && S.frames.length < S.total) loadMore();
+}
+
+/** Mark the selected frame in the list. */
+function markCurrent() {
+  const items = $("frame-list").children;
+  for (let i = 0; i < items.length; i++) items[i].classList.toggle("current", i === S.current);
 }
 
 /** Mark the selected frame in the list and scroll it into view (toTop: the list scrolled to its top). */
 function highlight(toTop) {
   const ol = $("frame-list");
-  const items = ol.children;
-  for (let i = 0; i < items.length; i++) items[i].classList.toggle("current", i === S.current);
+  markCurrent();
   if (toTop) ol.scrollTop = 0;
-  const cur = items[S.current];
+  const cur = ol.children[S.current];
   if (cur) cur.scrollIntoView({ block: "nearest" });
 }
 
@@ -79,6 +155,10 @@ export function onKey(ev) {
   else if (ev.key === "End") next = S.frames.length - 1;
   if (next === null) return;
   ev.preventDefault();
+  if (next === S.frames.length && S.frames.length < S.total) {
+    loadMore().then((more) => { if (more) selectFrame(next); });
+    return;
+  }
   if (next >= 0 && next < S.frames.length && next !== S.current) selectFrame(next);
 }
 

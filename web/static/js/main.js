@@ -3,7 +3,7 @@
 import { getJSON, tracked } from "./api.js";
 import { setColours } from "./colours.js";
 import { buildSliders, followObjects } from "./decoder.js";
-import { loadFrames, onKey } from "./frames.js";
+import { loadFrames, loadMore, onKey, onListScroll } from "./frames.js";
 import { showThresholds } from "./metrics.js";
 import { $, S, el, setStatus } from "./state.js";
 import { loadSummary } from "./summary.js";
@@ -59,8 +59,10 @@ async function init() {
   }
   filter.addEventListener("change", () => {
     if (filter.value) followObjects([parseInt(filter.value, 10)]);
-    loadFrames();
+    loadFrames({ reset: true });
   });
+  $("frame-list").addEventListener("scroll", onListScroll, { passive: true });
+  $("more-frames").addEventListener("click", () => loadMore());
   // A new order starts at its top: sorted by error, the first failure is selected and in view.
   $("sort").addEventListener("change", () => loadFrames({ first: true }));
   document.addEventListener("keydown", onKey);

@@ -3,7 +3,8 @@
 export const S = {
   info: null, objects: {}, frames: [], current: -1, overlay: null, prediction: null, image: null,
   heat: { key: null, canvas: null }, paf: { key: null, fields: null }, params: null, scale: 1,
-  decoding: false, decodeDirty: false, decodeSeq: 0, listKey: "", summaryDone: false,
+  decoding: false, decodeDirty: false, decodeSeq: 0, summaryDone: false,
+  total: 0, listSeq: 0, loadingMore: false, // the list: frames in the current order, loads begun, a page loading
 };
 // For tests and the console: renders counts finished redraws, busy counts loads in flight.
 export const hooks = { state: S, renders: 0, busy: 0, renderedAt: 0 };
