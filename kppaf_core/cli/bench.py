@@ -94,6 +94,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "train": _lazy("kppaf_core.cli.bench_train", "bench_train"),
     "predict": _lazy("kppaf_core.cli.bench_predict", "bench_predict"),
     "predict1": _lazy("kppaf_core.cli.bench_predict", "bench_predict_one_scale"),
+    "scale": _lazy("kppaf_core.cli.bench_scale", "bench_scale"),
     "predict_all": _lazy("kppaf_core.cli.bench_predict", "bench_predict_all_cores"),
     "eval": _lazy("kppaf_core.cli.bench_eval", "bench_eval"),
 }
