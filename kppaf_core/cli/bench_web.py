@@ -1,10 +1,11 @@
-"""Benchmark of the inspection server: how fast a frame's overlay data comes back from a real uvicorn
+"""Benchmarks of the inspection server: how fast a frame's overlay data comes back from a real uvicorn
 server, with the network output cached (what browsing is) against the same requests with nothing cached
-(the network, decoding, scoring and projections run on every request).
+(the network, decoding, scoring and projections run on every request); and the same overlays with 50 clients
+asking at once, against one client (``bench_inspect_concurrent``).
 
 640x480 frames of the demo box rendered by ``kppaf_core.data.synth`` (seed 1000, never seen in training) and
-the shipped demo box model; requests over one keep-alive connection, timed end to end (request sent to JSON
-read).
+the shipped demo box model; requests over keep-alive connections (one per client), timed end to end
+(request sent to body read).
 """
 
 from __future__ import annotations
@@ -87,3 +88,169 @@ def _overlay_p95_ms(root: Path, quick: bool) -> tuple[float, float]:
         _p95_ms(client, urls, 2)  # warm up
         base = _p95_ms(client, urls, 12 if quick else 40)
     return value, base
+
+
+# -- 50 clients at once ------------------------------------------------------------------------------------
+
+CLIENTS = 50
+MIX = ("overlay", "heatmap", "paf", "decode", "thumbnail", "image")
+"""The requests of the mixed load, in the order each client sends them (what the page asks for a frame)."""
+_JSON = {"Content-Type": "application/json"}
+
+
+def _request(kind: str, frame_id: str) -> tuple[str, str, bytes | None]:
+    """(method, path, body) of one request of the page's for a frame (``kind`` one of ``MIX``)."""
+    base = f"/api/frames/{frame_id}/"
+    if kind in ("heatmap", "paf"):
+        return "GET", f"{base}{kind}?obj_id=1", None
+    if kind == "decode":
+        return "POST", base + "decode", b'{"models": [null]}'
+    return "GET", base + kind, None
+
+
+def run_clients(url: str, requests: list[tuple[str, str, bytes | None]], clients: int, per_client: int,
+                ) -> list[tuple[int, float]]:
+    """``clients`` threads, each with its own keep-alive connection to ``url`` (opened before any of them
+    starts, not timed), each sending ``per_client`` requests, the next when the previous has answered (client
+    ``c`` starts at ``requests[c]`` and goes on in turn). Returns (index in ``requests``, seconds from
+    sending to the whole body read) per request; ``RuntimeError`` for an answer other than 200.
+
+    stdlib ``http.client``: httpx costs 0.8 ms of CPU per request alone and 2.5 to 5 ms with 50 threads, more
+    than the server spends, so the figure would be the client's. Run it in a process of its own
+    (``_clients_in_child``) so that its threads do not take the server's GIL.
+    """
+    import http.client
+    import threading
+    from urllib.parse import urlsplit
+
+    u = urlsplit(url)
+    out: list[tuple[int, float]] = []
+    errors: list[str] = []
+    start = threading.Barrier(clients)
+
+    def client(c: int) -> None:
+        conn = http.client.HTTPConnection(u.hostname, u.port, timeout=300)
+        try:
+            conn.connect()
+            start.wait()
+            for k in range(per_client):
+                i = (c + k) % len(requests)
+                method, path, body = requests[i]
+                headers = _JSON if body is not None else {}
+                t0 = time.perf_counter()
+                conn.request(method, path, body=body, headers=headers)
+                r = conn.getresponse()
+                data = r.read()
+                dt = time.perf_counter() - t0
+                if r.status != 200 or not data:
+                    errors.append(f"{method} {path}: HTTP {r.status} {data[:200]!r}")
+                    return
+                out.append((i, dt))
+        except (OSError, threading.BrokenBarrierError) as err:
+            errors.append(f"client {c}: {err!r}")
+            start.abort()
+        finally:
+            conn.close()
+
+    threads = [threading.Thread(target=client, args=(c,)) for c in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise RuntimeError(f"{len(errors)} of {clients} clients failed, e.g. {errors[0]}")
+    return out
+
+
+def _load_process() -> None:
+    """The load process's main: ``run_clients`` on the JSON arguments of stdin, its result as JSON on stdout
+    (``{"error": message}`` on failure)."""
+    import json
+    import sys
+
+    url, requests, clients, per_client = json.load(sys.stdin)
+    requests = [(m, p, b.encode() if b is not None else None) for m, p, b in requests]
+    try:
+        result = {"times": run_clients(url, requests, clients, per_client)}
+    except RuntimeError as err:
+        result = {"error": str(err)}
+    json.dump(result, sys.stdout)
+
+
+def _clients_in_child(url: str, requests: list, clients: int, per_client: int) -> list[tuple[int, float]]:
+    """``run_clients`` in a fresh Python process (so that its threads do not take the server's GIL)."""
+    import json
+    import subprocess
+    import sys
+
+    args = [url, [(m, p, b.decode() if b is not None else None) for m, p, b in requests], clients, per_client]
+    proc = subprocess.run([sys.executable, "-c", "from kppaf_core.cli.bench_web import _load_process; "
+                           "_load_process()"], input=json.dumps(args), capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the load process exited with {proc.returncode}: {proc.stderr.strip()[-500:]}")
+    result = json.loads(proc.stdout)
+    if "error" in result:
+        raise RuntimeError(f"the load process failed: {result['error']}")
+    return [(int(i), float(t)) for i, t in result["times"]]
+
+
+def _p95(seconds: list[float]) -> float:
+    return float(np.percentile(seconds, 95) * 1e3)
+
+
+def bench_inspect_concurrent(quick: bool = False) -> BenchEntry:
+    """p95 of GET /api/frames/{id}/overlay with 50 clients at once, warm (every frame scored; target: at
+    most 100 ms); baseline: one client's overlay p95 in the same run. The note gives the p95 of the mixed
+    requests (``MIX``, each kind's too) and of a cold server's overlays (the network runs for each frame
+    while 50 clients wait for them)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as bench_inspect
+    try:
+        with tempfile.TemporaryDirectory(prefix="kppaf-bench-inspect50-") as tmp:
+            root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
+            m = _concurrent_p95_ms(root, quick)
+    finally:
+        torch.set_num_threads(threads)
+    kinds = ", ".join(f"{k} {m['mix_' + k]:.0f}" for k in MIX)
+    note = (f"{CLIENTS} clients, each sending its next request when the previous answered, over {m['frames']} "
+            f"frames; mixed requests p95 {m['mix']:.0f} ms ({kinds}); cold server (nothing computed yet) "
+            f"overlay p95 {m['cold']:.0f} ms; one client {m['single']:.1f} ms")
+    return BenchEntry(f"inspect_overlay_p95_{CLIENTS}_clients", m["overlay"], "ms", 100.0,
+                      "overlay_p95_one_client", m["single"], m["single"] / m["overlay"], note=note)
+
+
+def _concurrent_p95_ms(root: Path, quick: bool) -> dict[str, float]:
+    """The p95s (ms) of one server on ``root``: ``cold``, ``single``, ``overlay``, ``mix`` and ``mix_KIND``."""
+    import httpx
+
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_web.api import create_app
+    from kppaf_web.server import ServerThread
+
+    app = create_app(root, checkpoints=[demo_model_path("box")], splits=BopDataset(root).splits())
+    insp = app.state.inspector
+    ids = [r.id for r in insp.refs]
+    if insp.image_hw(insp.ref(ids[0])) != (480, 640):
+        raise AssertionError("the benchmark frames are not 640x480")
+    overlays = [_request("overlay", i) for i in ids]
+    mix = [_request(k, i) for i in ids for k in MIX]
+    per_client = 6 if quick else 40
+    out: dict[str, float] = {"frames": len(ids)}
+    with ServerThread(app) as srv:
+        cold = _clients_in_child(srv.url, overlays, CLIENTS, len(ids))  # the background scoring runs too
+        out["cold"] = _p95([t for _, t in cold])
+        if not insp.wait_scored(timeout=300):
+            raise RuntimeError("the inspection server did not score its frames within 300 s")
+        with httpx.Client(base_url=srv.url, timeout=60) as client:  # every map PNG made once: warm
+            for method, path, body in mix:
+                client.request(method, path, content=body, headers=_JSON if body else None).raise_for_status()
+        out["single"] = _p95([t for _, t in _clients_in_child(srv.url, overlays, 1, 30 if quick else 200)])
+        out["overlay"] = _p95([t for _, t in _clients_in_child(srv.url, overlays, CLIENTS, per_client)])
+        mixed = _clients_in_child(srv.url, mix, CLIENTS, per_client)
+    out["mix"] = _p95([t for _, t in mixed])
+    for n, kind in enumerate(MIX):
+        out["mix_" + kind] = _p95([t for i, t in mixed if i % len(MIX) == n])
+    return out
