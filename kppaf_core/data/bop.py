@@ -16,8 +16,9 @@ Layout (thodan/bop_toolkit ``docs/bop_datasets_format.md``)::
 Everything is in millimetres, as BOP: ``T_cam_obj`` is BOP's ``cam_R_m2c`` / ``cam_t_m2c``,
 ``p_cam = R_cam_obj @ p_obj + t_cam_obj_mm``. Listing frames reads the scene JSON files only (each once per
 iteration); images are read when a ``Frame.load_*`` method is called. Nothing is cached between calls except a
-dataset's own ``models_info`` / ``camera``. Every missing or malformed file raises ``DatasetError`` naming the
-file and the field.
+dataset's own ``models_info`` / ``camera`` and, for ``frame_index``, where each image's entries lie in its scene's
+tables and the last frames it built. Every missing or malformed file raises ``DatasetError`` naming the file and
+the field.
 """
 
 from __future__ import annotations
