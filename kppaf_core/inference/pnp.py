@@ -17,7 +17,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from kppaf_core.config import PnPConfig
-from kppaf_core.geometry import project_cam, rigid
+from kppaf_core.geometry import rigid
 from kppaf_core.inference.grouping import Instance
 
 
@@ -54,16 +54,36 @@ def _check_K(K: np.ndarray) -> np.ndarray:
 
 def _reproj_err(obj: np.ndarray, img: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``(n,)`` pixel distance between ``img (n, 2)`` and the projection of ``obj (n, 3)``; R may be a
-    rotation vector. Infinite for points behind the camera."""
+    rotation vector. Infinite for points behind the camera. The caller silences numpy's division warnings
+    (a point at depth 0)."""
     if R.shape != (3, 3):
         import cv2
 
         R = cv2.Rodrigues(R)[0]
     p_cam = obj @ R.T + t.reshape(3)  # (n, 3)
-    z = p_cam[:, 2]
-    with np.errstate(invalid="ignore"):
-        err = np.linalg.norm(project_cam(p_cam, K) - img, axis=1)
-    return np.where(z > 0, err, np.inf)
+    uvw = p_cam @ K.T  # (n, 3): geometry.project_cam's product, without its conversions
+    diff = uvw[:, :2] / uvw[:, 2:3] - img  # (n, 2)
+    err = np.sqrt(np.add.reduce(diff * diff, axis=1))  # what np.linalg.norm(axis=1) computes, minus its checks
+    return np.where(p_cam[:, 2] > 0, err, np.inf)
+
+
+def _sampler(cfg: PnPConfig) -> int:
+    """The OpenCV flag RANSAC samples with for ``cfg.method``."""
+    import cv2
+
+    flag = {"sqpnp": cv2.SOLVEPNP_AP3P, "epnp": cv2.SOLVEPNP_EPNP, "ap3p": cv2.SOLVEPNP_AP3P}.get(cfg.method)
+    if flag is None:
+        raise ValueError(f"cfg.method should be 'sqpnp', 'epnp' or 'ap3p', got {cfg.method!r}")
+    return flag
+
+
+def _check_points(uv_px: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    uv = np.asarray(uv_px, dtype=np.float64)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"uv_px should be (N, 2), got shape {uv.shape}")
+    if pts.shape != (len(uv), 3):
+        raise ValueError(f"pts_obj_mm should be (N, 3) = ({len(uv)}, 3), got shape {pts.shape}")
+    return uv
 
 
 def solve_pnp(
@@ -89,35 +109,47 @@ def solve_pnp(
     >>> res.num_inliers, bool(np.allclose(res.T_cam_obj[:3, 3], [0, 0, 500], atol=1e-6))
     (8, True)
     """
+    pts = np.asarray(pts_obj_mm, dtype=np.float64)
+    uv = _check_points(uv_px, pts)
+    K = _check_K(K)
+    return _solve(uv, pts, np.logical_and.reduce(np.isfinite(pts), axis=1), K, cfg, _sampler(cfg))
+
+
+def _solve(uv: np.ndarray, pts: np.ndarray, pts_ok: np.ndarray, K: np.ndarray, cfg: PnPConfig,
+           sampler: int) -> PnPResult | None:
+    """``solve_pnp`` on checked inputs: ``uv (N, 2)``, ``pts (N, 3)`` float64, ``pts_ok (N,)`` which 3D points
+    are finite, ``K`` float64, the RANSAC ``sampler`` flag."""
+    idx = (np.logical_and.reduce(np.isfinite(uv), axis=1) & pts_ok).nonzero()[0]
+    n = len(idx)
+    if n < max(cfg.min_keypoints, 1):
+        return None
+    if n == len(uv):  # the usual case: no copies
+        obj, img = np.ascontiguousarray(pts), np.ascontiguousarray(uv)  # (n, 3), (n, 2)
+    else:
+        obj, img = pts[idx], uv[idx]
+    with np.errstate(divide="ignore", invalid="ignore"):  # for _reproj_err
+        return _fit(obj, img, idx, len(uv), K, cfg, sampler)
+
+
+def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: np.ndarray, cfg: PnPConfig,
+         sampler: int) -> PnPResult | None:
+    """The pose from the ``n`` finite correspondences ``obj (n, 3)``, ``img (n, 2)``, which are the points
+    ``idx (n,)`` of the ``num_points`` given to ``solve_pnp``."""
     import cv2
 
-    uv = np.asarray(uv_px, dtype=np.float64)
-    pts = np.asarray(pts_obj_mm, dtype=np.float64)
-    if uv.ndim != 2 or uv.shape[1] != 2:
-        raise ValueError(f"uv_px should be (N, 2), got shape {uv.shape}")
-    if pts.shape != (len(uv), 3):
-        raise ValueError(f"pts_obj_mm should be (N, 3) = ({len(uv)}, 3), got shape {pts.shape}")
-    K = _check_K(K)
-    sampler = {"sqpnp": cv2.SOLVEPNP_AP3P, "epnp": cv2.SOLVEPNP_EPNP, "ap3p": cv2.SOLVEPNP_AP3P}.get(cfg.method)
-    if sampler is None:
-        raise ValueError(f"cfg.method should be 'sqpnp', 'epnp' or 'ap3p', got {cfg.method!r}")
-    finite = np.isfinite(uv).all(axis=1) & np.isfinite(pts).all(axis=1)
-    idx = np.flatnonzero(finite)
-    if len(idx) < max(cfg.min_keypoints, 1):
-        return None
-    obj = np.ascontiguousarray(pts[idx])  # (n, 3)
-    img = np.ascontiguousarray(uv[idx])  # (n, 2)
+    n = len(idx)
+    thr = cfg.reproj_threshold_px
     try:
-        inl = None
-        if cfg.method == "sqpnp" and len(idx) >= 3:
+        inl = None  # RANSAC's inlier indices; None: every point
+        everyone = False
+        if cfg.method == "sqpnp" and n >= 3:
             # Consensus check first: when SQPnP on all points already explains every point, RANSAC could only
             # find that same full set and refit it with SQPnP, so its ~0.1 ms are saved.
             ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
-            if ok and np.all(_reproj_err(obj, img, K, rvec, tvec) <= cfg.reproj_threshold_px):
-                inl = np.arange(len(idx))
-        if inl is None:
+            everyone = ok and np.count_nonzero(_reproj_err(obj, img, K, rvec, tvec) <= thr) == n
+        if not everyone:
             ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                obj, img, K, None, iterationsCount=cfg.iterations, reprojectionError=cfg.reproj_threshold_px,
+                obj, img, K, None, iterationsCount=cfg.iterations, reprojectionError=thr,
                 confidence=cfg.confidence, flags=sampler)
             if not ok or inl is None or len(inl) < 3:
                 return None
@@ -127,19 +159,22 @@ def solve_pnp(
                 if not ok:
                     return None
         if cfg.refine:
-            rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
+            o, i = (obj, img) if inl is None else (obj[inl], img[inl])
+            rvec, tvec = cv2.solvePnPRefineLM(o, i, K, None, rvec, tvec)
         R = cv2.Rodrigues(rvec)[0]
     except cv2.error:
         return None
     t = tvec.reshape(3)
     z = obj @ R[2] + t[2]  # (n,) depths
     err = _reproj_err(obj, img, K, R, t)
-    good = (z > 0) & (err <= cfg.reproj_threshold_px)
-    if not good.any() or not np.all(z[inl] > 0):
+    front = z > 0
+    good = front & (err <= thr)
+    n_good = int(np.count_nonzero(good))
+    if n_good == 0 or (np.count_nonzero(front) < n if inl is None else not front[inl].all()):
         return None
-    inliers = np.zeros(len(uv), dtype=bool)
+    inliers = np.zeros(num_points, dtype=bool)
     inliers[idx[good]] = True
-    return PnPResult(R, t, inliers, float(err[good].mean()), int(good.sum()))
+    return PnPResult(R, t, inliers, float(np.add.reduce(err[good]) / n_good), n_good)  # the mean, as .mean()
 
 
 def warm_up() -> None:
@@ -180,9 +215,13 @@ def solve_instances(
         raise ValueError(f"pts_obj_mm should be (K, 3), got shape {pts.shape}")
     if keep not in ("all", "best"):
         raise ValueError(f"keep should be 'all' or 'best', got {keep!r}")
+    if not instances:
+        return []
+    # Checked once for all instances, not once each.
+    K, sampler, pts_ok = _check_K(K), _sampler(cfg), np.logical_and.reduce(np.isfinite(pts), axis=1)
     out = []
     for inst in instances:
-        res = solve_pnp(inst.uv_px, pts, K, cfg=cfg)
+        res = _solve(_check_points(inst.uv_px, pts), pts, pts_ok, K, cfg, sampler)
         if res is not None:
             out.append((inst, res))
     if keep == "best" and out:

@@ -16,8 +16,8 @@ import numpy as np
 from kppaf_core.config import DecodeConfig
 from kppaf_core.geometry import apply_affine, cell_centre_px, invert, px_to_cell
 from kppaf_core.learning.dataset import ObjectSpec, channel_slices, letterbox
-from kppaf_core.inference.grouping import group, heatmaps_only
-from kppaf_core.inference.peaks import find_peaks
+from kppaf_core.inference.grouping import Instance, group_many, maxima_instance
+from kppaf_core.inference.peaks import Peaks, find_peaks, global_maxima
 from kppaf_core.inference.backend import LETTERBOX_FILL, TorchNetwork, to_input
 from kppaf_core.inference.pnp import solve_instances
 
@@ -99,48 +99,71 @@ def decode(
                          f"got {heatmaps.shape[0]} and {pafs.shape[0]}")
     A_img_in = invert(A_in_img)
     t0 = time.perf_counter()
-    grouped = []
-    for obj, (hm_channels, paf_channels) in zip(objects, channel_slices(objects)):
-        hm = heatmaps[hm_channels]  # (K, Hm, Wm)
-        pf = pafs[paf_channels]  # (2E, Hm, Wm)
-        if cfg.mode == "heatmaps":
-            insts = _heatmap_instances(hm, cfg)
-        else:
-            insts = group(find_peaks(hm, cfg=cfg.peaks), pf, obj.edges, obj.num_keypoints, cfg=cfg.group,
-                          image_hw=input_hw)
-            if not insts and cfg.mode == "paf+heatmaps":
-                insts = _heatmap_instances(hm, cfg)
-        grouped.append((obj, insts))
+    grouped = _group_objects(heatmaps[:n_kp], pafs, objects, input_hw, cfg)
     t1 = time.perf_counter()
     out: list[PredictedInstance] = []
-    for obj, insts in grouped:
-        # Keypoints back into the original image, where K holds.
-        mapped = [_in_image(i, A_img_in) for i in insts]
-        solved = solve_instances(mapped, obj.xyz_mm, K, cfg=cfg.pnp, keep=cfg.keep)
-        posed = {id(inst) for inst, _ in solved}
-        for inst, res in solved:
-            out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
-                                         res.R_cam_obj, res.t_cam_obj_mm, res.inliers, float(res.reproj_error_px)))
-        if cfg.keep == "all" or not solved:
-            # Instances without a pose are still shown (the inspection page explains why they failed).
-            for inst in mapped if cfg.keep == "all" else mapped[:1]:
-                if id(inst) not in posed:
-                    out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
-                                                 None, None, np.zeros(obj.num_keypoints, bool), float("nan")))
+    for obj, insts in zip(objects, grouped):
+        if insts:
+            out.extend(_posed(obj, insts, K, A_img_in, cfg))
     t2 = time.perf_counter()
     return out, {"peaks_grouping": (t1 - t0) * 1e3, "pnp": (t2 - t1) * 1e3}
 
 
-def _heatmap_instances(hm: np.ndarray, cfg: DecodeConfig) -> list:
-    """The heatmaps-only instance of one class (each keypoint at its heatmap's global maximum), if it has
-    at least ``cfg.group.min_keypoints`` keypoints."""
-    return [i for i in heatmaps_only(hm, cfg=cfg.peaks) if i.num_keypoints >= cfg.group.min_keypoints]
+def _group_objects(keypoint_maps: np.ndarray, pafs: np.ndarray, objects: Sequence[ObjectSpec],
+                   input_hw: tuple[int, int], cfg: DecodeConfig) -> list[list[Instance]]:
+    """Each object's instances (keypoints in network-input pixels), in ``objects`` order.
+
+    The peaks of all objects' channels are found in one pass and split by object, and the objects with peaks
+    are grouped in one pass too (``group_many``): in a frame of a many-object model most objects are absent
+    and their channels hold no peak, and the few present have a handful of candidates each.
+
+    Args:
+        keypoint_maps: ``(sum K_c, Hm, Wm)`` the heatmaps without the background channel.
+        pafs: ``(sum 2 E_c, Hm, Wm)``.
+    """
+    slices = channel_slices(objects)
+    starts = [hs.start for hs, _ in slices] + [len(keypoint_maps)]
+    if cfg.mode == "heatmaps":
+        maxima = global_maxima(keypoint_maps, cfg=cfg.peaks).split(starts)
+        return [_heatmap_instances(m, obj, cfg) for m, obj in zip(maxima, objects)]
+    peaks = find_peaks(keypoint_maps, cfg=cfg.peaks).split(starts)
+    seen = [o for o, p in enumerate(peaks) if len(p)]
+    found = group_many([peaks[o] for o in seen], pafs, [objects[o].edges for o in seen],
+                       [objects[o].num_keypoints for o in seen], [slices[o][1].start for o in seen],
+                       cfg=cfg.group, image_hw=input_hw)
+    grouped: list[list[Instance]] = [[] for _ in objects]
+    for o, insts in zip(seen, found):
+        grouped[o] = insts
+    if cfg.mode == "paf+heatmaps" and not all(grouped):
+        # An object the grouping finds no instance of falls back to its heatmaps' global maxima.
+        maxima = global_maxima(keypoint_maps, cfg=cfg.peaks).split(starts)
+        grouped = [insts or _heatmap_instances(m, obj, cfg) for insts, m, obj in zip(grouped, maxima, objects)]
+    return grouped
 
 
-def _in_image(inst, A_img_in: np.ndarray):
-    from dataclasses import replace
+def _heatmap_instances(maxima: Peaks, obj: ObjectSpec, cfg: DecodeConfig) -> list[Instance]:
+    """The heatmaps-only instance of one class (each keypoint at its heatmap's global maximum, from
+    ``global_maxima``), if it has at least ``cfg.group.min_keypoints`` keypoints."""
+    return [i for i in maxima_instance(maxima, obj.num_keypoints) if i.num_keypoints >= cfg.group.min_keypoints]
 
-    return replace(inst, uv_px=apply_affine(A_img_in, inst.uv_px))
+
+def _posed(obj: ObjectSpec, insts: list[Instance], K: np.ndarray, A_img_in: np.ndarray,
+           cfg: DecodeConfig) -> list[PredictedInstance]:
+    """One object's instances with their PnP poses, keypoints mapped back into the original image (where K
+    holds) by ``A_img_in``; with ``cfg.keep == "all"`` the instances without a pose too (the inspection page
+    explains why they failed), with ``"best"`` the best pose, or the first instance when none has one."""
+    mapped = [Instance(apply_affine(A_img_in, i.uv_px), i.peak_score, i.peak_index, i.score, i.num_keypoints)
+              for i in insts]
+    solved = solve_instances(mapped, obj.xyz_mm, K, cfg=cfg.pnp, keep=cfg.keep)
+    out = [PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score), res.R_cam_obj,
+                             res.t_cam_obj_mm, res.inliers, float(res.reproj_error_px)) for inst, res in solved]
+    if cfg.keep == "all" or not solved:
+        posed = {id(inst) for inst, _ in solved}
+        for inst in mapped if cfg.keep == "all" else mapped[:1]:
+            if id(inst) not in posed:
+                out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
+                                             None, None, np.zeros(obj.num_keypoints, bool), float("nan")))
+    return out
 
 
 def scaled_hw(input_hw: tuple[int, int], scale: float, stride: int) -> tuple[int, int]:
