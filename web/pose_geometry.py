@@ -18,6 +18,7 @@ _LOG = logging.getLogger(__name__)
 
 _CONTOUR_FACES = 4000  # meshes with more faces are decimated (vertex clustering) for the outline
 _CONTOUR_MASK_PX = 256  # the outline is rasterised at most this large, then scaled back
+_CONVEX_VOLUME_RATIO = 1.005  # a closed mesh within 0.5 % of its convex hull's volume is outlined by the hull
 
 
 def points(uv: np.ndarray) -> list[S.Point | None]:
@@ -64,14 +65,55 @@ def mesh_contour_px(vertices: np.ndarray, faces: np.ndarray, R: np.ndarray, t_mm
     return out
 
 
+def hull_contour_px(hull_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray) -> list[list[S.Point]]:
+    """Outline of a convex body under a pose: the convex hull of its projected hull vertices (the image of a
+    convex body is the hull of its vertices' images). Empty when part of it is behind the camera."""
+    import cv2
+
+    uv = project(hull_mm, R, t_mm, K)[0]  # (V, 2)
+    if not np.isfinite(uv).all():
+        return []
+    hull = cv2.convexHull(uv.astype(np.float32))[:, 0, :].astype(np.float64)
+    return [[(float(x), float(y)) for x, y in hull.tolist()]] if len(hull) >= 2 else []
+
+
+def convex_hull_vertices(vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """The vertices of the mesh's convex hull when the mesh is closed (every edge shared by two faces, once
+    vertices at one position are merged) and
+    within ``_CONVEX_VOLUME_RATIO`` of its hull's volume, i.e. convex up to scan noise; else None."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(faces) < 4:
+        return None
+    # Vertices at one position are one (texture seams split them), so that shared edges are seen shared.
+    merged, same = np.unique(np.round(vertices_mm, 6), axis=0, return_inverse=True)
+    faces = same.reshape(-1)[faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if (counts != 2).any():
+        return None  # open or non-manifold: its signed volume means nothing
+    a, b, c = (merged[faces[:, i]] for i in range(3))
+    volume = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+    try:
+        hull = ConvexHull(vertices_mm)
+    except QhullError:  # flat or degenerate
+        return None
+    if volume <= 0 or hull.volume > _CONVEX_VOLUME_RATIO * volume:
+        return None
+    return np.ascontiguousarray(vertices_mm[hull.vertices])
+
+
 @dataclass(frozen=True, eq=False)
 class ObjectGeometry:
-    """What drawing an object needs: bounding-box corners ``(8, 3)``, axis length, a light mesh for outlines."""
+    """What drawing an object needs: bounding-box corners ``(8, 3)``, axis length, a light mesh for outlines,
+    and for a convex mesh its hull vertices ``(H, 3)`` (outlined by their projected hull, not rasterised)."""
 
     corners_mm: np.ndarray
     axis_mm: float
     vertices_mm: np.ndarray
     faces: np.ndarray
+    hull_mm: np.ndarray | None = None
 
     @classmethod
     def from_mesh(cls, vertices_mm: np.ndarray, faces: np.ndarray) -> "ObjectGeometry":
@@ -79,13 +121,21 @@ class ObjectGeometry:
 
         v, f, _ = decimate(vertices_mm, faces, _CONTOUR_FACES)
         return cls(box_corners(vertices_mm.min(axis=0), vertices_mm.max(axis=0)),
-                   0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f)
+                   0.5 * float(np.ptp(vertices_mm, axis=0).min()), v, f,
+                   convex_hull_vertices(np.asarray(vertices_mm, np.float64), np.asarray(faces)))
+
+    def contour(self, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray, image_hw: tuple[int, int]
+                ) -> list[list[S.Point]]:
+        """The mesh's outline under a pose, in image pixels."""
+        if self.hull_mm is not None:
+            return hull_contour_px(self.hull_mm, R, t_mm, K)
+        return mesh_contour_px(self.vertices_mm, self.faces, R, t_mm, K, image_hw)
 
     def pose(self, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray, image_hw: tuple[int, int]) -> S.PoseGeometry:
         box = project(self.corners_mm, R, t_mm, K)[0]
         axes = project(np.vstack([np.zeros(3), np.eye(3) * self.axis_mm]), R, t_mm, K)[0]
         in_front = bool(np.isfinite(box).all())
-        contour = mesh_contour_px(self.vertices_mm, self.faces, R, t_mm, K, image_hw) if in_front else []
+        contour = self.contour(R, t_mm, K, image_hw) if in_front else []
         return S.PoseGeometry(R_cam_obj=np.asarray(R, float).tolist(), t_cam_obj_mm=np.asarray(t_mm, float).tolist(),
                               in_front=in_front, box=points(box), axes=points(axes), contour=contour)
 
