@@ -83,7 +83,9 @@ def _lazy(module: str, name: str) -> Callable[[bool], BenchEntry]:
 
 BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "decode": _lazy("kppaf_core.cli.bench_decode", "bench_decode"),
+    "decode21": _lazy("kppaf_core.cli.bench_decode", "bench_decode21"),
     "labels": _lazy("kppaf_core.cli.bench_labels", "bench_labels"),
+    "labels21": _lazy("kppaf_core.cli.bench_labels", "bench_labels21"),
     "adds": _lazy("kppaf_core.cli.bench_metrics", "bench_adds"),
     "fps": bench_fps,
     "render": _lazy("kppaf_core.cli.bench_render", "bench_render"),

@@ -81,14 +81,16 @@ def _check_class(
         edges = edges.reshape(0, 2)
     if edges.ndim != 2 or edges.shape[1] != 2:
         raise ValueError(f"{where}edges should be (E, 2), got {edges.shape}")
-    if edges.size and not np.issubdtype(edges.dtype, np.integer):
+    if edges.size and edges.dtype.kind not in "iu":
         raise ValueError(f"{where}edges should be integer keypoint indices, got dtype {edges.dtype}")
-    edges = edges.astype(np.int64)
-    if edges.size and (edges.min() < 0 or edges.max() >= k):
-        raise ValueError(f"{where}edges should index keypoints in [0, {k}), got values in "
-                         f"[{edges.min()}, {edges.max()}]")
-    uv_px = uv_px.astype(np.float64)
-    if not np.all(np.isfinite(uv_px[visible])):
+    edges = edges.astype(np.int64, copy=False)
+    if edges.size:
+        ends = edges.ravel().tolist()  # a dozen edges: Python's min and max are cheaper than numpy's here
+        lo, hi = min(ends), max(ends)
+        if lo < 0 or hi >= k:
+            raise ValueError(f"{where}edges should index keypoints in [0, {k}), got values in [{lo}, {hi}]")
+    uv_px = uv_px.astype(np.float64, copy=False)
+    if n_inst and not np.isfinite(uv_px[visible]).all():
         raise ValueError(f"{where}uv_px of visible keypoints should be finite")
     return uv_px, visible, edges
 
@@ -257,6 +259,12 @@ def render_labels_multi(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of several object classes in one image, stacked as the paper's multi-class model expects.
 
+    The values are those of ``render_labels`` for each class, stacked (zeros may differ in sign). The maps are
+    allocated once, zero, and only the classes the image shows are drawn into them: with 21 classes and a few
+    in view most channels are never touched (``np.zeros`` gets pages the system zero-fills on first use).
+    The classes seen once each, YCB-V's case, are drawn all together; a class with several instances is
+    drawn on its own.
+
     Args:
         per_class: for each class c, ``(uv_px (I_c, K_c, 2), visible (I_c, K_c), edges (E_c, 2))`` as
             ``render_labels`` takes them.
@@ -269,14 +277,151 @@ def render_labels_multi(
     if len(per_class) == 0:
         raise ValueError("per_class should hold at least one class, got none")
     hm, wm = map_shape(image_hw, cfg.stride)
-    keypoint_maps, pafs = [], []
+    classes = []
     for c, item in enumerate(per_class):
         if len(item) != 3:
             raise ValueError(f"per_class[{c}] should be (uv_px, visible, edges), got {len(item)} items")
-        uv_px, visible, edges = _check_class(*item, where=f"class {c}: ")
-        keypoint_maps.append(_keypoint_maps(uv_px, visible, (hm, wm), cfg))
-        pafs.append(_paf_maps(uv_px, visible, edges, (hm, wm), cfg))
-    return _with_background(np.concatenate(keypoint_maps)), np.concatenate(pafs)
+        classes.append(_check_class(*item, where=f"class {c}: "))
+    k0 = np.cumsum([0] + [vis.shape[1] for _, vis, _ in classes])  # (C + 1,) first heatmap channel of each
+    e0 = np.cumsum([0] + [len(e) for _, _, e in classes])  # (C + 1,) first edge of each
+    heat = np.zeros((k0[-1] + 1, hm, wm), np.float32)
+    pafs = np.zeros((2 * e0[-1], hm, wm), np.float32)
+    seen = [c for c, (_, vis, _) in enumerate(classes) if np.count_nonzero(vis)]
+    once = [c for c in seen if len(classes[c][1]) == 1]
+    top = np.zeros(hm * wm, np.float32)  # the maximum over all keypoint channels, of the drawn ones only
+    if once:
+        _draw_seen_once([classes[c] for c in once], k0[once], 2 * e0[once], heat, pafs, top, cfg)
+    for c in seen:
+        uv, vis, edges = classes[c]
+        if len(vis) > 1:
+            heat[k0[c]:k0[c + 1]] = maps = _keypoint_maps(uv, vis, (hm, wm), cfg)
+            np.maximum(top, np.maximum.reduce(maps.reshape(len(maps), -1), axis=0), out=top)
+            pafs[2 * e0[c]:2 * e0[c + 1]] = _paf_maps(uv, vis, edges, (hm, wm), cfg)
+    background = heat[-1].reshape(-1)
+    np.subtract(1.0, top, out=background)
+    np.maximum(background, 0.0, out=background)
+    return heat, pafs
+
+
+def _draw_seen_once(classes: list[tuple[np.ndarray, np.ndarray, np.ndarray]], first_heatmap: np.ndarray,
+                    first_paf: np.ndarray, heat: np.ndarray, pafs: np.ndarray, top: np.ndarray,
+                    cfg: LabelConfig) -> None:
+    """Draw classes of one instance each into their channels of ``heat (sum K + 1, Hm, Wm)`` and
+    ``pafs (sum 2E, Hm, Wm)``, all classes in one pass: the values ``_keypoint_maps`` and ``_paf_maps``
+    give each class alone. ``top (Hm Wm,)`` is raised to the blobs' values (the heatmaps' maximum).
+
+    Args:
+        classes: checked ``(uv_px (1, K_c, 2), visible (1, K_c), edges (E_c, 2))``.
+        first_heatmap, first_paf: ``(C,)`` each class's first channel in ``heat`` and ``pafs``.
+    """
+    n_kp = np.array([len(vis[0]) for _, vis, _ in classes])
+    n_edges = np.array([len(e) for _, _, e in classes])
+    uv = np.concatenate([u[0] for u, _, _ in classes])  # (N, 2) every class's keypoints
+    visible = np.concatenate([vis[0] for _, vis, _ in classes])  # (N,)
+    # Keypoint index within the classes' keypoints, and heatmap channel.
+    first_kp = np.cumsum(n_kp) - n_kp  # (C,)
+    channel = np.repeat(first_heatmap - first_kp, n_kp) + np.arange(len(uv))  # (N,)
+    _draw_blobs(heat, uv[visible], channel[visible], top, cfg)
+    edges = np.concatenate([e for _, _, e in classes]) + np.repeat(first_kp, n_edges)[:, None]  # (E, 2)
+    edge_in_class = np.arange(len(edges)) - np.repeat(np.cumsum(n_edges) - n_edges, n_edges)  # (E,)
+    x_channel = np.repeat(first_paf, n_edges) + 2 * edge_in_class  # (E,)
+    _draw_pafs_of_one_instance(pafs, uv, visible, edges, x_channel, np.repeat(np.arange(len(classes)), n_edges),
+                               cfg)
+
+
+def _draw_blobs(heat: np.ndarray, uv_px: np.ndarray, channel: np.ndarray, top: np.ndarray,
+                cfg: LabelConfig) -> None:
+    """Write the Gaussian blob of each keypoint ``uv_px (V, 2)`` into its own channel ``channel (V,)`` of
+    ``heat (C, Hm, Wm)`` (no two in one channel), each over the square of cells it can reach: beyond
+    ``sigma * sqrt(2 exp_cut)`` pixels every value is cut to 0, as in ``_keypoint_maps``, whose values
+    these are. ``top (Hm Wm,)`` is raised to them cell by cell."""
+    c, hm, wm = heat.shape
+    if len(uv_px) == 0:
+        return
+    # In cells, with room for float32 rounding at the cut: [floor(x - reach), floor(x + reach)] holds
+    # ceil(2 reach) + 1 cells at most.
+    reach = cfg.sigma_px * math.sqrt(2.0 * cfg.exp_cut) / cfg.stride + 0.01
+    side = math.ceil(2.0 * reach) + 1
+    pw, ph = min(side, wm), min(side, hm)
+    pos = to_map_coords(uv_px, cfg.stride)  # (V, 2)
+    # Squares shifted inside the map, so that every index is valid; the cells they add are beyond the reach: 0.
+    c0 = np.minimum(np.maximum(np.floor(pos[:, 0] - reach), 0), wm - pw).astype(np.intp)  # (V,)
+    r0 = np.minimum(np.maximum(np.floor(pos[:, 1] - reach), 0), hm - ph).astype(np.intp)
+    cols = c0[:, None] + np.arange(pw)  # (V, pw)
+    rows = r0[:, None] + np.arange(ph)  # (V, ph)
+    xs, ys = cell_centres_px((hm, wm), cfg.stride)
+    inv = 1.0 / (2.0 * cfg.sigma_px**2)
+    ex = ((xs[cols] - uv_px[:, 0:1]) ** 2 * inv).astype(np.float32)  # (V, pw), as _keypoint_maps computes it
+    ey = ((ys[rows] - uv_px[:, 1:2]) ** 2 * inv).astype(np.float32)  # (V, ph)
+    expo = ey[:, :, None] + ex[:, None, :]  # (V, ph, pw)
+    keep = expo <= np.float32(cfg.exp_cut)
+    np.negative(expo, out=expo)
+    np.exp(expo, out=expo)
+    expo *= keep
+    cell = ((rows * wm)[:, :, None] + cols[:, None, :]).ravel()  # (V ph pw,) within a channel
+    values = expo.ravel()
+    heat.reshape(c * hm * wm)[np.repeat(channel * (hm * wm), ph * pw) + cell] = values
+    np.maximum.at(top, cell, values)
+
+
+def _draw_pafs_of_one_instance(pafs: np.ndarray, uv_px: np.ndarray, visible: np.ndarray, edges: np.ndarray,
+                               x_channel: np.ndarray, owner: np.ndarray, cfg: LabelConfig) -> None:
+    """Write the PAFs of classes seen once each into ``pafs (C, Hm, Wm)``, all their segments in one pass: the
+    band cells ``_paf_maps`` sets for each class alone (inside the box around all of that class's segments,
+    its window), with the same float32 arithmetic.
+
+    Args:
+        uv_px: ``(N, 2)``, visible: ``(N,)`` the keypoints of every class.
+        edges: ``(E, 2)`` every class's edges, indexing ``uv_px``; x_channel: ``(E,)`` each edge's x channel
+            in ``pafs`` (y follows); owner: ``(E,)`` each edge's class, non-decreasing.
+    """
+    _, hm, wm = pafs.shape
+    a, b = edges[:, 0], edges[:, 1]
+    pos = to_map_coords(np.where(visible[:, None], uv_px, 0.0), cfg.stride)  # (N, 2)
+    d = pos[b] - pos[a]  # (E, 2)
+    length = np.hypot(d[:, 0], d[:, 1])  # (E,)
+    seg = (visible[a] & visible[b] & (length > _MIN_EDGE_CELLS)).nonzero()[0]  # (P,) the edges that draw
+    if len(seg) == 0:
+        return
+    start, end = pos[a[seg]], pos[b[seg]]  # (P, 2)
+    width = cfg.paf_width_cells + _BAND_SLACK_CELLS
+    near, far = np.minimum(start, end), np.maximum(start, end)  # (P, 2)
+    # Each class's window, as _crop gives it: the cells of all its segments' boxes grown by the width.
+    new_class = np.concatenate([[True], owner[seg][1:] != owner[seg][:-1]])  # (P,)
+    first = new_class.nonzero()[0]
+    run = np.cumsum(new_class) - 1  # (P,) each segment's class among those that draw
+    size = np.array([wm, hm])
+    box_lo = np.maximum(np.floor(np.minimum.reduceat(near - width, first, axis=0)), 0)  # (C', 2)
+    box_hi = np.maximum(np.minimum(np.ceil(np.maximum.reduceat(far + width, first, axis=0)) + 1, size), box_lo)
+    # Each segment's own cells: its band's bounding box (the band's corners lie within width * (|ux| + |uy|)
+    # of the segment's box; a little more for float32 rounding), inside its class's window.
+    unit = d[seg] / length[seg, None]  # (P, 2)
+    half = length[seg] / 2
+    grow = (width * np.add.reduce(np.abs(unit), axis=1) + 0.01)[:, None]  # (P, 1)
+    lo = np.maximum(np.floor(near - grow), box_lo[run]).astype(np.intp)  # (P, 2) as (x, y)
+    hi = np.maximum(np.minimum(np.floor(far + grow) + 1, box_hi[run]).astype(np.intp), lo)
+    (x0, y0), (w, h) = lo.T, (hi - lo).T  # (P,) each: the first cell and the size of each segment's box
+    n_cells = w * h
+    cell_seg = np.repeat(np.arange(len(seg)), n_cells)  # (Q,) the segment of each cell, boxes row by row
+    local = np.arange(len(cell_seg)) - np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
+    di, dj = np.divmod(local, w[cell_seg])
+    col, row = x0[cell_seg] + dj, y0[cell_seg] + di  # (Q,) each
+    # _paf_maps' arithmetic cell by cell: along the segment from its midpoint, and across it.
+    (ux, uy), (sx, sy) = unit.T, start.T  # (P,) each
+    ux, uy, cx, cy = ux[cell_seg], uy[cell_seg], col - sx[cell_seg], row - sy[cell_seg]  # (Q,) each, float64
+    along = (cy * uy).astype(np.float32) + (cx * ux - half[cell_seg]).astype(np.float32)
+    np.abs(along, out=along)
+    inside = along <= (half + width).astype(np.float32)[cell_seg]
+    across = (cx * uy).astype(np.float32) - (cy * ux).astype(np.float32)
+    np.abs(across, out=across)
+    inside &= across <= np.float32(width)
+    on = inside.nonzero()[0]
+    owner_of = cell_seg[on]
+    flat = x_channel[seg][owner_of] * (hm * wm) + row[on] * wm + col[on]  # (B,) into each band's x channel
+    unit32 = unit.astype(np.float32)
+    out = pafs.reshape(-1)
+    out[flat] = unit32[owner_of, 0]
+    out[flat + hm * wm] = unit32[owner_of, 1]
 
 
 # --- from poses ---------------------------------------------------------------------------------------------
