@@ -76,7 +76,7 @@ def _check_heatmaps(heatmaps: np.ndarray) -> np.ndarray:
 _DI = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1])
 _DJ = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1])
 _EARLIER = slice(0, 4)  # the neighbours before the cell in raster order
-_CENTRE_LEFT_UP_RIGHT_DOWN = [4, 3, 1, 5, 7]
+_CENTRE_LEFT_UP_RIGHT_DOWN = np.array([4, 3, 1, 5, 7])
 
 
 @lru_cache(maxsize=8)
