@@ -23,6 +23,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from kppaf_core.config import EVAL_BATCH_SIZE
 from kppaf_core.evaluation.overlay import AXIS_COLOURS, FAIL_COLOUR, GT_COLOUR, PALETTE, PASS_COLOUR, edge_colours
 from kppaf_core.geometry import BOX_EDGES
 from kppaf_web import decoding, encode
@@ -93,6 +94,9 @@ class Inspector:
             benchmark's uncached baseline: every request then runs the network).
         cache_bytes: most bytes of cached network output; the least recently used frames are dropped.
         title: the page's title.
+        layout: the dataset's layout (``auto``, ``bop``, ``ycbv``).
+        score_batch: frames per network call of the background scoring (``kppaf eval``'s default), the next
+            batch's network pass run while this one is scored; None: one frame at a time, nothing ahead.
     """
 
     def __init__(self, dataset_root: Path | str, *, checkpoints: Sequence[Path | str] = (),
@@ -100,7 +104,7 @@ class Inspector:
                  max_frames: int | None = None, device: str = "cpu",
                  convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", min_visib: float = 0.0,
                  cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect",
-                 layout: str = "auto") -> None:
+                 layout: str = "auto", score_batch: int | None = EVAL_BATCH_SIZE) -> None:
         from kppaf_core.evaluation.evaluate import object_models
 
         if checkpoints and results is not None:
@@ -136,7 +140,10 @@ class Inspector:
         for oid, m in self.models.items():
             self.diameters[oid] = m.diameter_mm
         self.scorer = Scorer(self.frames, geometry, nets.specs, self.models, min_visib=min_visib, cache=cache)
-        self.board = ScoreBoard(self.refs, self._compute_default, keep=cache and self.source != "ground_truth")
+        self.board = ScoreBoard(self.refs, self._compute_default, keep=cache and self.source != "ground_truth",
+                                prepare=(self.networks.compute_many if self.source == "checkpoints"
+                                         and score_batch is not None else None),
+                                batch_size=score_batch or 1)
         self._positions: dict[str, int] = {}  # scored frame id -> position, for the order by error
         self._order: tuple[tuple, np.ndarray] | None = None  # the last order by error and what it was of
         self._order_lock = threading.Lock()

@@ -102,16 +102,41 @@ class Networks:
                 return cached
         if not self.nets:
             raise Unavailable(NO_NETWORK)
-        rgb = self._load_rgb(ref)
-        out = []
+        return self._compute([ref], [self._load_rgb(ref)])[0]
+
+    def compute_many(self, refs: Sequence[FrameRef]) -> None:
+        """Compute and keep the maps of the frames not kept yet, each network run once on all of them (the
+        background scoring's batches: the network's throughput, not its per-image latency). Needs the cache.
+        A frame whose image cannot be read is left for its own request to report."""
+        if self.cache is None or not self.nets:
+            return
+        todo, images = [], []
+        for ref in refs:
+            if self.cache.get(ref.id) is None:
+                try:
+                    images.append(self._load_rgb(ref))
+                except Exception:  # reported by maps(ref) when the frame is asked for
+                    continue
+                todo.append(ref)
+        if todo:
+            self._compute(todo, images)
+
+    def _compute(self, refs: Sequence[FrameRef], images: Sequence[np.ndarray]) -> list[list[Maps]]:
+        per_net = []
         for net in self.nets:
             with net.lock:
-                hm, pf, A, timings = net.predictor.network(rgb)
-            hm, pf = np.ascontiguousarray(hm, np.float32), np.ascontiguousarray(pf, np.float32)
-            hm.setflags(write=False)  # shared by every request of the frame
-            pf.setflags(write=False)
-            out.append(Maps(hm, pf, A, timings))
-        return self.cache.put(ref.id, out) if self.cache is not None else out
+                per_net.append(net.predictor.networks(images))
+        out = []
+        for i, ref in enumerate(refs):
+            maps = []
+            for results in per_net:
+                hm, pf, A, timings = results[i]
+                hm, pf = np.ascontiguousarray(hm, np.float32), np.ascontiguousarray(pf, np.float32)
+                hm.setflags(write=False)  # shared by every request of the frame
+                pf.setflags(write=False)
+                maps.append(Maps(hm, pf, A, timings))
+            out.append(self.cache.put(ref.id, maps) if self.cache is not None else maps)
+        return out
 
     def of_object(self, ref: FrameRef, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
         """One object's maps on a frame: ``heatmaps (K, Hm, Wm)`` (no background), ``pafs (2E, Hm, Wm)``."""

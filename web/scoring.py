@@ -192,12 +192,18 @@ class ScoreBoard:
         compute: ``ref -> (prediction, stats, scores, extra)``; ``extra`` (the network maps) goes back to the
             caller that computed it.
         keep: keep what was computed (off: every call computes again; nothing counts as scored).
+        prepare: called with each batch of ``batch_size`` frames not scored yet before their ``compute``
+            (the networks' batched pass, whose maps ``compute`` then finds kept), the next batch's while
+            this one is scored.
     """
 
-    def __init__(self, refs: Sequence[FrameRef], compute: Callable[[FrameRef], Computed], *, keep: bool) -> None:
+    def __init__(self, refs: Sequence[FrameRef], compute: Callable[[FrameRef], Computed], *, keep: bool,
+                 prepare: Callable[[Sequence[FrameRef]], None] | None = None, batch_size: int = 1) -> None:
         self.refs = refs  # not copied: a session's refs are a view that makes each FrameRef when asked for
         self._compute = compute
         self.keep = keep
+        self._prepare = prepare
+        self.batch_size = batch_size
         self._lock = threading.Lock()
         self._frame_locks: dict[str, threading.Lock] = {}
         self._done: dict[str, tuple[S.Prediction, FrameStats]] = {}
@@ -275,10 +281,37 @@ class ScoreBoard:
         return True
 
     def _run(self) -> None:
-        for ref in self.refs:
-            if self._stop.is_set():
-                return
-            try:
-                self.get(ref)
-            except Exception:  # keep going: the frame's own request reports the error
-                _LOG.exception("frame %s: prediction failed", ref.id)
+        """Visit the frames in batches; with ``prepare``, the next batch's network pass runs in a second thread
+        while this batch is decoded and scored (on two cores, the network and the scoring overlap)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        def batches():
+            n = len(self.refs)
+            for start in range(0, n, self.batch_size):
+                yield [self.refs[i] for i in range(start, min(start + self.batch_size, n))]
+
+        def prepare(batch):
+            with self._lock:
+                todo = [r for r in batch if r.id not in self._done]
+            if todo and self._prepare is not None and not self._stop.is_set():
+                try:
+                    self._prepare(todo)
+                except Exception:  # each frame's own computation reports it
+                    _LOG.exception("frames %s ... %s: the network pass failed", todo[0].id, todo[-1].id)
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kppaf-inspect-network") as pool:
+            it = batches()
+            batch = next(it, None)
+            pending = pool.submit(prepare, batch) if batch is not None else None
+            while batch is not None:
+                pending.result()
+                following = next(it, None)
+                pending = pool.submit(prepare, following) if following is not None else None
+                for ref in batch:
+                    if self._stop.is_set():
+                        return
+                    try:
+                        self.get(ref)
+                    except Exception:  # keep going: the frame's own request reports the error
+                        _LOG.exception("frame %s: prediction failed", ref.id)
+                batch = following

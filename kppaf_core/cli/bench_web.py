@@ -254,3 +254,42 @@ def _concurrent_p95_ms(root: Path, quick: bool) -> dict[str, float]:
     for n, kind in enumerate(MIX):
         out["mix_" + kind] = _p95([t for i, t in mixed if i % len(MIX) == n])
     return out
+
+
+def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
+    """Milliseconds per frame of the inspection page's background scoring (every frame predicted, decoded and
+    scored, from the board's start to its last frame) with frames batched through the network as ``kppaf
+    eval`` batches them, the next batch's pass run while this one is scored; baseline: one frame at a time
+    with nothing ahead (the path before batching), in the same run."""
+    import torch
+
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.config import EVAL_BATCH_SIZE
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_web.inspector import Inspector
+
+    n_frames = 4 if quick else 16
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
+    try:
+        with tempfile.TemporaryDirectory(prefix="kppaf-bench-scoring-") as tmp:
+            root = make_bench_dataset(Path(tmp) / "box640", n_frames)
+            splits = BopDataset(root).splits()
+            ms: dict[int | None, list[float]] = {}
+            for batch in (None, 1, EVAL_BATCH_SIZE) * 2:  # alternating: the load falls on all alike
+                insp = Inspector(root, checkpoints=[demo_model_path("box")], splits=splits, score_batch=batch)
+                t0 = time.perf_counter()
+                insp.start()
+                if not insp.wait_scored(timeout=600):
+                    raise RuntimeError("the background scoring did not finish within 600 s")
+                ms.setdefault(batch, []).append((time.perf_counter() - t0) / insp.num_frames * 1e3)
+                insp.stop()
+    finally:
+        torch.set_num_threads(threads)
+    value, base, one = min(ms[EVAL_BATCH_SIZE]), min(ms[None]), min(ms[1])
+    return BenchEntry(f"inspect_scoring_ms_per_frame_batch{EVAL_BATCH_SIZE}", value, "ms", None,
+                      "inspect_scoring_one_frame_at_a_time", base, base / value,
+                      note=f"{n_frames} frames of 640x480, demo box model (two scales), torch on one thread; "
+                           f"frames/s one at a time {1e3 / base:.1f}, batches of 1 with the next one's network "
+                           f"pass ahead {1e3 / one:.1f}, batches of {EVAL_BATCH_SIZE} {1e3 / value:.1f}; "
+                           "the better of two runs each")

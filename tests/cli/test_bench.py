@@ -170,3 +170,17 @@ def test_eval_benchmark_times_batched_evaluation_against_the_per_image_path():
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
     assert "4 frames" in entry.note and all(f"batch {b} " in entry.note for b in (1, 2, 4, 8))
     assert f"with torch on {os.cpu_count()} threads" in entry.note
+
+
+@pytest.mark.slow  # about 20 s: 4 rendered frames scored six times
+def test_scoring_benchmark_times_batched_background_scoring_against_one_frame_at_a_time():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_web import bench_inspect_scoring
+    from kppaf_core.config import EVAL_BATCH_SIZE
+
+    assert "scoring" in BENCHMARKS
+    entry = bench_inspect_scoring(quick=True)
+    assert entry.name == f"inspect_scoring_ms_per_frame_batch{EVAL_BATCH_SIZE}" and entry.unit == "ms"
+    assert entry.baseline_name == "inspect_scoring_one_frame_at_a_time" and entry.baseline_value > 0
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert "4 frames" in entry.note and f"batches of {EVAL_BATCH_SIZE} " in entry.note
