@@ -268,7 +268,7 @@ def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
     from kppaf_core.data.bop import BopDataset
     from kppaf_web.inspector import Inspector
 
-    n_frames = 4 if quick else 16
+    n_frames, rounds = (4, 2) if quick else (32, 3)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
     try:
@@ -276,7 +276,7 @@ def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
             root = make_bench_dataset(Path(tmp) / "box640", n_frames)
             splits = BopDataset(root).splits()
             ms: dict[int | None, list[float]] = {}
-            for batch in (None, 1, EVAL_BATCH_SIZE) * 2:  # alternating: the load falls on all alike
+            for batch in (None, 1, EVAL_BATCH_SIZE) * rounds:  # alternating: the load falls on all alike
                 insp = Inspector(root, checkpoints=[demo_model_path("box")], splits=splits, score_batch=batch)
                 t0 = time.perf_counter()
                 insp.start()
@@ -292,4 +292,4 @@ def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
                       note=f"{n_frames} frames of 640x480, demo box model (two scales), torch on one thread; "
                            f"frames/s one at a time {1e3 / base:.1f}, batches of 1 with the next one's network "
                            f"pass ahead {1e3 / one:.1f}, batches of {EVAL_BATCH_SIZE} {1e3 / value:.1f}; "
-                           "the better of two runs each")
+                           f"the best of {rounds} runs each")
