@@ -181,7 +181,7 @@ def many_objects_maps(objects, uv_px: dict, *, seed: int = 0, noise: float = 0.0
 
 def bench_decode(quick: bool = False) -> "BenchEntry":
     """find_peaks + group + solve_instances(keep="best") for one instance on 60x80 maps (target: at most
-    1 ms on one core), against the same stage with the plain reference peak finder and grouping."""
+    0.5 ms on one core, warm), against the same stage with the plain reference peak finder and grouping."""
     from kppaf_core.cli.bench import BenchEntry, median_ms
     from kppaf_core.inference.grouping import group
     from kppaf_core.inference.peaks import find_peaks
@@ -217,7 +217,7 @@ def bench_decode(quick: bool = False) -> "BenchEntry":
         value, base = float(np.median(values)), float(np.median(bases))
     finally:
         cv2.setNumThreads(threads)
-    return BenchEntry("decode_pnp_1inst_60x80", value, "ms", 1.0, "find_peaks_reference+group_reference+pnp",
+    return BenchEntry("decode_pnp_1inst_60x80", value, "ms", 0.5, "find_peaks_reference+group_reference+pnp",
                       base, base / value)
 
 
