@@ -207,7 +207,7 @@ class ScoreBoard:
         self._lock = threading.Lock()
         self._frame_locks: dict[str, threading.Lock] = {}
         self._done: dict[str, tuple[S.Prediction, FrameStats]] = {}
-        self._scores: dict[str, list] = {}
+        self._scores: dict[str, tuple[FrameRef, list]] = {}  # in the order the frames were scored
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -231,7 +231,7 @@ class ScoreBoard:
             if self.keep:
                 with self._lock:
                     self._done[ref.id] = (pred, stats)
-                    self._scores[ref.id] = scores
+                    self._scores[ref.id] = (ref, scores)
             return pred, extra
 
     def stats(self, frame_id: str) -> FrameStats | None:
@@ -249,10 +249,11 @@ class ScoreBoard:
             return {fid: done[1] for fid, done in self._done.items()}
 
     def scored(self) -> tuple[list[FrameRef], list]:
-        """The frames scored so far (in ``refs`` order) and all their scores."""
+        """The frames scored so far, in the order they were scored (``refs`` order, but for the frames the
+        page asked for first), and all their scores. Costs the frames scored, not every frame of ``refs``."""
         with self._lock:
-            refs = [r for r in self.refs if r.id in self._scores]
-            return refs, [s for r in refs for s in self._scores[r.id]]
+            done = list(self._scores.values())
+        return [ref for ref, _ in done], [s for _, scores in done for s in scores]
 
     def start(self) -> None:
         """Compute every frame in a background thread (once; only when results are kept)."""

@@ -81,3 +81,23 @@ def test_a_failing_network_pass_does_not_stop_the_scoring():
     assert board.wait(timeout=30)
     board.stop()
     assert sorted(done) == sorted(r.id for r in refs) and board.num_scored() == 7
+
+
+def test_the_summary_reads_the_frames_scored_not_every_frame():
+    """``scored`` (each /api/summary poll) must not walk the session's frames: at 100,000 frames that walk
+    made a FrameRef per frame under the board's lock (0.25 s a poll)."""
+
+    class Ref:
+        def __init__(self, i):
+            self.id = f"f{i}"
+
+    class Untouchable(list):
+        def __iter__(self):
+            raise AssertionError("scored() walked every frame")
+
+    made = [Ref(i) for i in range(1000)]
+    board = ScoreBoard(Untouchable(made), lambda ref: (object(), None, [ref.id + "-score"], None), keep=True)
+    board.get(made[7])
+    board.get(made[3])
+    refs, scores = board.scored()
+    assert [r.id for r in refs] == ["f7", "f3"] and scores == ["f7-score", "f3-score"]  # the order scored
