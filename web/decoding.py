@@ -106,8 +106,10 @@ def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, cfgs: Seque
         for key in ("peaks_grouping", "pnp"):
             timings[key] += t[key]
         A_img_in = invert(m.A)
-        for oid, (hs, _) in net.slices.items():
-            pk = find_peaks(hm[hs], cfg=cfg.peaks)
+        slices = net.slices  # consecutive heatmap channels, object by object (the background after them)
+        starts = [hs.start for hs, _ in slices.values()] + [next(reversed(slices.values()))[0].stop]
+        every = find_peaks(hm[: starts[-1]], cfg=cfg.peaks).split(starts)  # one pass over all the objects
+        for oid, pk in zip(slices, every):
             uv = apply_affine(A_img_in, pk.uv_px) if len(pk) else np.zeros((0, 2))
             peaks.append(S.PeakList(obj_id=oid, keypoint=pk.kp.tolist(), xy=[(float(x), float(y)) for x, y in uv],
                                     score=[float(s) for s in pk.score]))
