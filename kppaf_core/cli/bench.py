@@ -9,8 +9,9 @@ Run with ``kppaf bench [--quick] [--json FILE]``. Timings are single-threaded me
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -37,6 +38,20 @@ class BenchEntry:
             return None
         return ((self.target is None or self.value <= self.target)
                 and (self.min_ratio is None or self.ratio >= self.min_ratio))
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` inside, restored after (threadpoolctl does not reach torch's
+    pool): the benchmarks that run a network hold it to one thread, as the others are."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:

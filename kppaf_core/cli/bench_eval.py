@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kppaf_core.cli.bench import BenchEntry
+from kppaf_core.cli.bench import BenchEntry, torch_threads
 
 BATCH_SIZES = (1, 2, 4, 8)
 
@@ -48,8 +48,6 @@ def bench_eval(quick: bool = False) -> BenchEntry:
     """Milliseconds per frame of an evaluation at the default batch size of ``kppaf eval``, torch on one
     thread; baseline: the per-image path. The note gives frames/s at each batch size, and at the default
     batch size with torch on every CPU."""
-    import torch
-
     from kppaf_core.cli.bench_web import make_bench_dataset
     from kppaf_core.cli.demo import demo_model_path
     from kppaf_core.config import EVAL_BATCH_SIZE
@@ -58,26 +56,21 @@ def bench_eval(quick: bool = False) -> BenchEntry:
     from kppaf_core.inference.predict import Predictor
 
     n_frames, repeats = (4, 1) if quick else (16, 3)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
-    try:
-        with tempfile.TemporaryDirectory(prefix="kppaf-bench-eval-") as tmp:
-            root = make_bench_dataset(Path(tmp) / "box640", n_frames)
-            ds = BopDataset(root)
-            frames = [f for split in ds.splits() for f in ds.frames(split)]
-            predictor = Predictor.from_checkpoint(demo_model_path("box"))
-            _per_image(predictor, frames[:1], ds)  # warm-up
-            base, want = _ms_per_frame(lambda: _per_image(predictor, frames, ds), len(frames), repeats)
-            rates = {}
-            for b in sorted({*BATCH_SIZES, EVAL_BATCH_SIZE}):
-                rates[b], got = _ms_per_frame(lambda b=b: evaluate_frames(predictor, frames, ds, batch_size=b),
-                                              len(frames), repeats)
-                _same_table(got, want, b)
-            cpus = os.cpu_count() or 1
-            torch.set_num_threads(cpus)
+    cpus = os.cpu_count() or 1
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-eval-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", n_frames)
+        ds = BopDataset(root)
+        frames = [f for split in ds.splits() for f in ds.frames(split)]
+        predictor = Predictor.from_checkpoint(demo_model_path("box"))
+        _per_image(predictor, frames[:1], ds)  # warm-up
+        base, want = _ms_per_frame(lambda: _per_image(predictor, frames, ds), len(frames), repeats)
+        rates = {}
+        for b in sorted({*BATCH_SIZES, EVAL_BATCH_SIZE}):
+            rates[b], got = _ms_per_frame(lambda b=b: evaluate_frames(predictor, frames, ds, batch_size=b),
+                                          len(frames), repeats)
+            _same_table(got, want, b)
+        with torch_threads(cpus):
             all_cores, _ = _ms_per_frame(lambda: evaluate_frames(predictor, frames, ds), len(frames), repeats)
-    finally:
-        torch.set_num_threads(threads)
     value = rates[EVAL_BATCH_SIZE]
     note = (f"{len(frames)} frames, demo box model (inputs {predictor.input_hw} at scales "
             f"{'+'.join(f'{s:g}' for s in predictor.decode_cfg.scales)}); frames/s per-image path "

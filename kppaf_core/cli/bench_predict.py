@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kppaf_core.cli.bench import BenchEntry
+from kppaf_core.cli.bench import BenchEntry, torch_threads
 
 STAGES = ("read", "preprocess", "network", "peaks_grouping", "pnp")
 
@@ -97,30 +97,22 @@ def _entry(quick: bool, *, one_scale: bool, threads: int = 1) -> BenchEntry:
                       base, base / value, note=note, min_ratio=2.0)
 
 
-def _one_thread(fn):
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
-    try:
-        return fn()
-    finally:
-        torch.set_num_threads(threads)
-
-
 def bench_predict(quick: bool = False) -> BenchEntry:
     """The whole prediction of one object per 640x480 image with the demo box model as shipped (two scales),
     ONNX Runtime on one thread (target: at most 50 ms and at least 2x faster than the baseline); baseline:
     torch eager on one thread, the same calls, alternating."""
-    return _one_thread(lambda: _entry(quick, one_scale=False))
+    with torch_threads(1):
+        return _entry(quick, one_scale=False)
 
 
 def bench_predict_one_scale(quick: bool = False) -> BenchEntry:
     """As ``bench_predict``, at one scale (network input 240x320, one pass)."""
-    return _one_thread(lambda: _entry(quick, one_scale=True))
+    with torch_threads(1):
+        return _entry(quick, one_scale=True)
 
 
 def bench_predict_all_cores(quick: bool = False) -> BenchEntry:
     """As ``bench_predict_one_scale`` with ONNX Runtime on every CPU of the machine (torch too, in the note);
     the baseline is still torch on one thread."""
-    return _one_thread(lambda: _entry(quick, one_scale=True, threads=os.cpu_count() or 1))
+    with torch_threads(1):
+        return _entry(quick, one_scale=True, threads=os.cpu_count() or 1)

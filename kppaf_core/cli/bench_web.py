@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kppaf_core.cli.bench import BenchEntry
+from kppaf_core.cli.bench import BenchEntry, torch_threads
 
 
 def _p95_ms(client, urls: list[str], repeats: int) -> float:
@@ -46,16 +46,9 @@ def make_bench_dataset(out: Path, frames: int) -> Path:
 def bench_inspect(quick: bool = False) -> BenchEntry:
     """p95 of GET /api/frames/{id}/overlay on 640x480 frames, predictions cached (target: at most 100 ms);
     baseline: the same requests with nothing cached (network per request), measured in the same run."""
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # single-threaded as the other benchmarks (threadpoolctl does not reach torch)
-    try:
-        with tempfile.TemporaryDirectory(prefix="kppaf-bench-inspect-") as tmp:
-            root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
-            value, base = _overlay_p95_ms(root, quick)
-    finally:
-        torch.set_num_threads(threads)
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-inspect-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
+        value, base = _overlay_p95_ms(root, quick)
     return BenchEntry("inspect_overlay_p95_640x480", value, "ms", 100.0, "overlay_uncached_network_per_request",
                       base, base / value)
 
@@ -203,16 +196,9 @@ def bench_inspect_concurrent(quick: bool = False) -> BenchEntry:
     most 100 ms); baseline: one client's overlay p95 in the same run. The note gives the p95 of the mixed
     requests (``MIX``, each kind's too) and of a cold server's overlays (the network runs for each frame
     while 50 clients wait for them)."""
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as bench_inspect
-    try:
-        with tempfile.TemporaryDirectory(prefix="kppaf-bench-inspect50-") as tmp:
-            root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
-            m = _concurrent_p95_ms(root, quick)
-    finally:
-        torch.set_num_threads(threads)
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-inspect50-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
+        m = _concurrent_p95_ms(root, quick)
     kinds = ", ".join(f"{k} {m['mix_' + k]:.0f}" for k in MIX)
     note = (f"{CLIENTS} clients, each sending its next request when the previous answered, over {m['frames']} "
             f"frames; mixed requests p95 {m['mix']:.0f} ms ({kinds}); cold server (nothing computed yet) "
@@ -261,31 +247,24 @@ def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
     scored, from the board's start to its last frame) with frames batched through the network as ``kppaf
     eval`` batches them, the next batch's pass run while this one is scored; baseline: one frame at a time
     with nothing ahead (the path before batching), in the same run."""
-    import torch
-
     from kppaf_core.cli.demo import demo_model_path
     from kppaf_core.config import EVAL_BATCH_SIZE
     from kppaf_core.data.bop import BopDataset
     from kppaf_web.inspector import Inspector
 
     n_frames, rounds = (4, 2) if quick else (32, 3)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # threadpoolctl does not reach torch's pool
-    try:
-        with tempfile.TemporaryDirectory(prefix="kppaf-bench-scoring-") as tmp:
-            root = make_bench_dataset(Path(tmp) / "box640", n_frames)
-            splits = BopDataset(root).splits()
-            ms: dict[int | None, list[float]] = {}
-            for batch in (None, 1, EVAL_BATCH_SIZE) * rounds:  # alternating: the load falls on all alike
-                insp = Inspector(root, checkpoints=[demo_model_path("box")], splits=splits, score_batch=batch)
-                t0 = time.perf_counter()
-                insp.start()
-                if not insp.wait_scored(timeout=600):
-                    raise RuntimeError("the background scoring did not finish within 600 s")
-                ms.setdefault(batch, []).append((time.perf_counter() - t0) / insp.num_frames * 1e3)
-                insp.stop()
-    finally:
-        torch.set_num_threads(threads)
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-scoring-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", n_frames)
+        splits = BopDataset(root).splits()
+        ms: dict[int | None, list[float]] = {}
+        for batch in (None, 1, EVAL_BATCH_SIZE) * rounds:  # alternating: the load falls on all alike
+            insp = Inspector(root, checkpoints=[demo_model_path("box")], splits=splits, score_batch=batch)
+            t0 = time.perf_counter()
+            insp.start()
+            if not insp.wait_scored(timeout=600):
+                raise RuntimeError("the background scoring did not finish within 600 s")
+            ms.setdefault(batch, []).append((time.perf_counter() - t0) / insp.num_frames * 1e3)
+            insp.stop()
     value, base, one = min(ms[EVAL_BATCH_SIZE]), min(ms[None]), min(ms[1])
     return BenchEntry(f"inspect_scoring_ms_per_frame_batch{EVAL_BATCH_SIZE}", value, "ms", None,
                       "inspect_scoring_one_frame_at_a_time", base, base / value,
