@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import Sequence
 
 import numpy as np
@@ -91,28 +92,28 @@ def decode_maps(nets: Sequence, maps: Sequence[Maps], K: np.ndarray, cfgs: Seque
         (``kppaf_core.inference.predict.PredictedInstance`` list, the peaks of every object in image pixels,
         timings in ms: the network's as cached, then peaks_grouping, pnp and total).
     """
-    from kppaf_core.inference.peaks import find_peaks
-    from kppaf_core.inference.predict import decode
+    from kppaf_core.inference.predict import decode, peak_candidates
 
     instances, peaks = [], []
     timings = {"preprocess": 0.0, "network": 0.0, "peaks_grouping": 0.0, "pnp": 0.0}
     for net, m, cfg in zip(nets, maps, cfgs):
         p = net.predictor
         hm, pf = m.heatmaps, m.pafs
-        found, t = decode(hm, pf, p.objects, K, A_in_img=m.A, input_hw=p.input_hw, cfg=cfg)
+        t0 = time.perf_counter()
+        every = peak_candidates(hm, p.objects, cfg)  # the decoder's candidates, and the page's peak lists
+        t_peaks = (time.perf_counter() - t0) * 1e3
+        found, t = decode(hm, pf, p.objects, K, A_in_img=m.A, input_hw=p.input_hw, cfg=cfg, peaks=every)
+        t["peaks_grouping"] += t_peaks
         instances.extend(found)
         for key in ("preprocess", "network"):
             timings[key] += m.timings_ms.get(key, 0.0)
         for key in ("peaks_grouping", "pnp"):
             timings[key] += t[key]
         A_img_in = invert(m.A)
-        slices = net.slices  # consecutive heatmap channels, object by object (the background after them)
-        starts = [hs.start for hs, _ in slices.values()] + [next(reversed(slices.values()))[0].stop]
-        every = find_peaks(hm[: starts[-1]], cfg=cfg.peaks).split(starts)  # one pass over all the objects
-        for oid, pk in zip(slices, every):
+        for o, pk in zip(p.objects, every):
             uv = apply_affine(A_img_in, pk.uv_px) if len(pk) else np.zeros((0, 2))
-            peaks.append(S.PeakList(obj_id=oid, keypoint=pk.kp.tolist(), xy=[(float(x), float(y)) for x, y in uv],
-                                    score=[float(s) for s in pk.score]))
+            peaks.append(S.PeakList(obj_id=o.obj_id, keypoint=pk.kp.tolist(),
+                                    xy=[(float(x), float(y)) for x, y in uv], score=[float(s) for s in pk.score]))
     timings["total"] = sum(timings.values())
     return instances, peaks, timings
 

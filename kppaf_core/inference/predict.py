@@ -78,6 +78,7 @@ def decode(
     A_in_img: np.ndarray,
     input_hw: tuple[int, int],
     cfg: DecodeConfig = DecodeConfig(),
+    peaks: Sequence[Peaks] | None = None,
 ) -> tuple[list[PredictedInstance], dict[str, float]]:
     """Network maps -> instances with poses.
 
@@ -88,6 +89,8 @@ def decode(
         K: ``(3, 3)`` intrinsics of the ORIGINAL image.
         A_in_img: the 2x3 affine from original image pixels to network-input pixels (``letterbox``).
         input_hw: the network input's ``(H, W)``.
+        peaks: each object's ``find_peaks`` candidates with ``cfg.peaks`` (``peak_candidates``), when the
+            caller has them already (the inspection page shows them): not searched for again.
 
     Returns:
         The instances (keypoints in original image pixels) and timings ``peaks_grouping``, ``pnp`` in ms.
@@ -99,7 +102,7 @@ def decode(
                          f"got {heatmaps.shape[0]} and {pafs.shape[0]}")
     A_img_in = invert(A_in_img)
     t0 = time.perf_counter()
-    grouped = _group_objects(heatmaps[:n_kp], pafs, objects, input_hw, cfg)
+    grouped = _group_objects(heatmaps[:n_kp], pafs, objects, input_hw, cfg, peaks)
     t1 = time.perf_counter()
     out: list[PredictedInstance] = []
     for obj, insts in zip(objects, grouped):
@@ -109,8 +112,17 @@ def decode(
     return out, {"peaks_grouping": (t1 - t0) * 1e3, "pnp": (t2 - t1) * 1e3}
 
 
+def peak_candidates(heatmaps: np.ndarray, objects: Sequence[ObjectSpec], cfg: DecodeConfig) -> list[Peaks]:
+    """Each object's heatmap peaks (``find_peaks`` with ``cfg.peaks``), found in one pass over all the
+    objects' keypoint channels of ``heatmaps`` (``(sum K_c [+ 1], Hm, Wm)``; a background channel after
+    them is ignored) and split by object."""
+    starts = [hs.start for hs, _ in channel_slices(objects)] + [sum(o.num_keypoints for o in objects)]
+    return find_peaks(heatmaps[: starts[-1]], cfg=cfg.peaks).split(starts)
+
+
 def _group_objects(keypoint_maps: np.ndarray, pafs: np.ndarray, objects: Sequence[ObjectSpec],
-                   input_hw: tuple[int, int], cfg: DecodeConfig) -> list[list[Instance]]:
+                   input_hw: tuple[int, int], cfg: DecodeConfig,
+                   peaks: Sequence[Peaks] | None = None) -> list[list[Instance]]:
     """Each object's instances (keypoints in network-input pixels), in ``objects`` order.
 
     The peaks of all objects' channels are found in one pass and split by object, and the objects with peaks
@@ -126,7 +138,10 @@ def _group_objects(keypoint_maps: np.ndarray, pafs: np.ndarray, objects: Sequenc
     if cfg.mode == "heatmaps":
         maxima = global_maxima(keypoint_maps, cfg=cfg.peaks).split(starts)
         return [_heatmap_instances(m, obj, cfg) for m, obj in zip(maxima, objects)]
-    peaks = find_peaks(keypoint_maps, cfg=cfg.peaks).split(starts)
+    if peaks is None:
+        peaks = peak_candidates(keypoint_maps, objects, cfg)
+    elif len(peaks) != len(objects):
+        raise ValueError(f"peaks: {len(peaks)} objects' candidates for {len(objects)} objects")
     seen = [o for o, p in enumerate(peaks) if len(p)]
     found = group_many([peaks[o] for o in seen], pafs, [objects[o].edges for o in seen],
                        [objects[o].num_keypoints for o in seen], [slices[o][1].start for o in seen],
