@@ -12,7 +12,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Sequence
 
 import tyro
 from tyro.conf import FlagCreatePairsOff, Positional, arg
@@ -305,6 +305,24 @@ def dataset(
     return 0
 
 
+def _sets_for_network(paths: Sequence[Path], start, init: Path) -> list:
+    """Keypoint sets given with --init: one per object of the checkpoint, each with the keypoint and edge
+    counts its network has (the keypoints, edges and symmetries themselves may differ: fine-tuning)."""
+    from kppaf_core.objects import keypoint_set as kps
+
+    ids = list(start.config.obj_ids)
+    if len(paths) != len(ids):
+        raise ValueError(f"--init {init}: its network is for {len(ids)} objects (obj_ids {ids}); give one "
+                         f"--keypoints file per object in that order, not {len(paths)}")
+    sets = [kps.load(f) for f in paths]
+    m = start.config.model
+    for f, ks in zip(paths, sets):
+        if len(ks.keypoints) != m.num_keypoints or len(ks.edges) != m.num_edges:
+            raise ValueError(f"{f}: {len(ks.keypoints)} keypoints and {len(ks.edges)} edges; the network of "
+                             f"--init {init} has {m.num_keypoints} and {m.num_edges}")
+    return sets
+
+
 def train(
     *,
     out: Path,
@@ -357,6 +375,8 @@ def train(
         layout: Dataset layout; auto tells them apart by their files.
         init: Fine-tune: start a new run from this checkpoint's weights, keypoint sets, obj_ids and network
             (e.g. a model trained on synthetic frames, on real ones); the optimiser and schedule start anew.
+            With --keypoints (one per object, the same numbers of keypoints and edges) the run trains on
+            those sets instead: e.g. the same keypoints with symmetries added.
     """
     import dataclasses
 
@@ -379,13 +399,17 @@ def train(
     else:
         if init is not None:
             start = ckpt.load(init)
-            if keypoints or obj_id:
-                raise ValueError(f"--init {init}: the run takes the checkpoint's keypoint sets and obj_ids; "
-                                 "leave out --keypoints and --obj-id")
             if model != ModelConfig.lite0():
                 raise ValueError(f"--init {init}: the run takes the checkpoint's network; leave out --model.*")
-            sets, obj_id, model_cfg = list(start.keypoint_sets), tuple(start.config.obj_ids), start.config.model
-            print(f"fine-tuning {start.path} (step {start.step}): obj_ids {list(obj_id)}")
+            sets, model_cfg = list(start.keypoint_sets), start.config.model
+            if obj_id and tuple(obj_id) != tuple(start.config.obj_ids):
+                raise ValueError(f"--init {init}: the checkpoint's network is for obj_ids "
+                                 f"{list(start.config.obj_ids)}, not {list(obj_id)}; leave out --obj-id")
+            obj_id = tuple(start.config.obj_ids)
+            if keypoints:  # edited sets (new symmetries, moved keypoints) for the same network
+                sets = _sets_for_network(keypoints, start, init)
+            print(f"fine-tuning {start.path} (step {start.step}): obj_ids {list(obj_id)}"
+                  + (", keypoint sets from --keypoints" if keypoints else ""))
         if dataset is None or not (init is not None or (keypoints and obj_id)):
             raise ValueError("a new run needs --dataset, and --keypoints with --obj-id or --init CHECKPOINT "
                              "(or --resume to continue --out)")

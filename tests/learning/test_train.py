@@ -502,10 +502,35 @@ def test_train_and_eval_on_real_ycbv_frames(tmp_path):
     assert end.config.model == start.config.model and end.config.obj_ids == (3,)
     assert end.step == 2 and end.keypoint_sets[0].keypoints == start.keypoint_sets[0].keypoints
     assert any(not torch_equal(a, end.state["model"][k]) for k, a in start.state["model"].items())
-    # What a fine-tuning run takes from its checkpoint cannot be given again.
-    clash = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", tmp_path / "x",
-                 "--keypoints", ks_path, "--obj-id", "3", *small)
-    assert clash.returncode == 2 and "leave out --keypoints" in clash.stderr
+    # Edited sets for the same network: the sugar box's shape symmetry (a half turn about its long axis)
+    # added to the same keypoints; the run trains on them and keeps them.
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.symmetry import n_fold
+
+    flip = n_fold([0, 0, 1], 2)[0].reshape(-1).tolist()
+    with_sym = kps.load(ks_path).model_copy(update={"symmetries_discrete": [flip]})
+    sym_path = kps.save(with_sym, tmp_path / "sugar_sym.json")
+    sym_run = tmp_path / "tuned_sym"
+    result = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", sym_run,
+                  "--keypoints", sym_path, *small)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "keypoint sets from --keypoints" in result.stdout
+    end_sym = ckpt.load(sym_run)
+    assert end_sym.keypoint_sets[0].symmetries_discrete == [flip] and start.keypoint_sets[0].symmetries_discrete == []
+    # The network fixes the objects and the numbers of keypoints and edges.
+    other_id = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", tmp_path / "x",
+                    "--keypoints", sym_path, "--obj-id", "4", *small)
+    assert other_id.returncode == 2 and "leave out --obj-id" in other_id.stderr
+    two = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", tmp_path / "x",
+               "--keypoints", sym_path, sym_path, *small)
+    assert two.returncode == 2 and "one --keypoints file per object" in two.stderr
+    fewer = kps.load(ks_path)
+    fewer_path = kps.save(fewer.model_copy(update={"edges": fewer.edges[:-1]}), tmp_path / "fewer.json")
+    short = _cli("train", "--dataset", REAL_YCBV, "--split", frames, "--init", run, "--out", tmp_path / "x",
+                 "--keypoints", fewer_path, *small)
+    n = len(fewer.edges)
+    assert short.returncode == 2 and f"fewer.json: 8 keypoints and {n - 1} edges" in short.stderr, short.stderr
+    assert not (tmp_path / "x").exists()
     missing = _cli("train", "--dataset", REAL_YCBV, "--split", tmp_path / "lists" / "none.txt", "--init", run,
                    "--out", tmp_path / "y", *small)
     assert missing.returncode == 2 and "none.txt: file not found" in missing.stderr
