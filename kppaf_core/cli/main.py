@@ -211,6 +211,7 @@ def symmetries(
     max_n: int = 8,
     units: Units = "auto",
     apply: Annotated[Path | None, _shown("None: print only")] = None,
+    keep: Annotated[tuple[int, ...], _shown("all")] = (),
 ) -> int:
     """Suggest symmetries from the mesh's geometry: n-fold (n = 2..max-n) and continuous rotations about
     its principal axes, scored by the mean surface distance after the rotation.
@@ -227,6 +228,8 @@ def symmetries(
         units: Units of the mesh file; auto takes an extent under 2 to mean metres.
         apply: Write the suggestions into this keypoint set (its symmetries are replaced; the previous file
             is kept as <name>.bak).
+        keep: Numbers of the suggestions to keep (as printed, from 1), e.g. --keep 1 for the first axis only;
+            the BOP lines and --apply then hold those.
     """
     from kppaf_core.objects import keypoint_set as kps
     from kppaf_core.objects.mesh import load_mesh, sample_surface
@@ -238,11 +241,18 @@ def symmetries(
     found = suggest_symmetries(pts, tol_mm=tol_mm, max_n=max_n)
     print(f"{mesh}: {len(found)} symmetry suggestion(s) from the geometry "
           f"(texture is NOT considered: drop any the texture breaks)")
-    for s in found:
+    for i, s in enumerate(found, 1):
         what = "continuous" if s.kind == "continuous" else f"{s.n}-fold"
         ax = " ".join(f"{v:+.4f}" for v in s.axis)
         off = " ".join(f"{v:.2f}" for v in s.offset)
-        print(f"  {what:<10} axis [{ax}] through [{off}] mm, mean surface distance {s.score_mm:.3f} mm")
+        print(f"  {i}. {what:<10} axis [{ax}] through [{off}] mm, mean surface distance {s.score_mm:.3f} mm")
+    if keep:
+        wrong = [k for k in keep if not 1 <= k <= len(found)]
+        if wrong:
+            raise ValueError(f"--keep {' '.join(map(str, wrong))}: {mesh} has suggestions 1 to {len(found)}"
+                             if found else f"--keep: {mesh} has no suggestion to keep")
+        found = [found[k - 1] for k in dict.fromkeys(keep)]
+        print(f"keeping {', '.join(map(str, dict.fromkeys(keep)))}")
     discrete, continuous = suggestions_to_symmetries(found)
     bop = to_bop(discrete, continuous)
     print("as in BOP's models_info.json:")

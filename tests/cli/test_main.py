@@ -270,6 +270,17 @@ def test_symmetries_suggests_and_applies(tmp_path):
     assert result.returncode == 0, result.stderr
     assert len(kps.load(target).symmetries_discrete) == 3
     assert kps.load(kps.backup_path(target)).symmetries_discrete == []
+    # --keep: only the numbered suggestions (the first axis here), printed and applied.
+    first = [ln for ln in result.stdout.splitlines() if ln.startswith("  1. 2-fold")]
+    assert len(first) == 1
+    result = kppaf("symmetries", box, "--apply", target, "--keep", "1")
+    assert result.returncode == 0, result.stderr
+    assert "keeping 1" in result.stdout and len(json.loads(result.stdout.strip().splitlines()[-2])
+                                                ["symmetries_discrete"]) == 1
+    assert len(kps.load(target).symmetries_discrete) == 1 and len(kps.load(kps.backup_path(target)).symmetries_discrete) == 3
+    result = kppaf("symmetries", box, "--apply", target, "--keep", "4")
+    assert result.returncode == 2 and "--keep 4: " in result.stderr and "suggestions 1 to 3" in result.stderr
+    assert len(kps.load(target).symmetries_discrete) == 1  # untouched
 
 
 def test_symmetries_of_the_real_can_is_continuous():
