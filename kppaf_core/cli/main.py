@@ -754,6 +754,7 @@ def eval_(
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
     layout: Literal["auto", "bop", "ycbv"] = "auto",
     batch_size: int = EVAL_BATCH_SIZE,
+    edges: bool = False,
 ) -> int:
     """Evaluate a trained model (--checkpoint), or score any method's BOP results CSV (--results), on a
     BOP split: the paper's per-object AuC table (ADD, ADD-S, 2D projection), MSSD/MSPD recalls, VSD and
@@ -788,6 +789,9 @@ def eval_(
         decode: Decoder options in place of the model's own.
         layout: Dataset layout; auto tells them apart by their files.
         batch_size: Frames per network call, the next ones read meanwhile (fastest in kppaf bench --only eval).
+        edges: Also measure which PAF edges the model has learnt: the PAF along each edge's ground-truth
+            segment (median over the instances at least 50 % visible), edges.json and a table (one more
+            network pass per frame). An edge near 0 cannot join its keypoints; the table says what to do.
     """
     import dataclasses
 
@@ -799,7 +803,7 @@ def eval_(
     _check_min_visib(min_visib)
     if batch_size < 1:
         raise ValueError(f"--batch-size {batch_size}: should be at least 1")
-    _check_eval_source(checkpoint, results, heatmaps_only=heatmaps_only, decode=decode)
+    _check_eval_source(checkpoint, results, heatmaps_only=heatmaps_only, decode=decode, edges=edges)
     ds = open_dataset(dataset, layout=layout)
     split = split or ds.default_split
     if results is not None:
@@ -836,21 +840,31 @@ def eval_(
     print(f"{len(frames)} frames, median {sorted(ms)[len(ms) // 2]:.1f} ms per image")
     for kind, path in paths.items():
         print(f"wrote {kind}: {path}")
+    if edges:
+        from kppaf_core.atomic import atomic_write_text
+        from kppaf_core.evaluation.edges import edge_support, format_edge_support
+
+        found = edge_support(predictor, frames, batch_size=batch_size)
+        print(format_edge_support(found, names))
+        path = Path(out) / "edges.json"
+        atomic_write_text(path, json.dumps({"dataset": str(dataset), "split": split, "min_visib": 0.5,
+                                            "objects": [es.to_dict() for es in found.values()]}, indent=1))
+        print(f"wrote edges: {path}")
     if no_pose is not None:
         print(no_pose, file=sys.stderr)
     return 0
 
 
 def _check_eval_source(checkpoint: Path | None, results: Path | None, *, heatmaps_only: bool,
-                       decode: DecodeOptions) -> None:
+                       decode: DecodeOptions, edges: bool = False) -> None:
     """kppaf eval scores exactly one source: a checkpoint's predictions or a results file's poses."""
     if checkpoint is not None and results is not None:
         raise ValueError("--checkpoint and --results: give one (a model to run, or a results CSV to score)")
     if checkpoint is None and results is None:
         raise ValueError("give --checkpoint RUN (a model to run) or --results CSV (poses of any method to score)")
-    if results is not None and (heatmaps_only or decode != DecodeOptions()):
-        raise ValueError(f"--results {results}: --heatmaps-only and the decoder options need --checkpoint "
-                         "(a results file has poses only)")
+    if results is not None and (heatmaps_only or edges or decode != DecodeOptions()):
+        raise ValueError(f"--results {results}: --heatmaps-only, --edges and the decoder options need "
+                         "--checkpoint (a results file has poses only)")
 
 
 def _eval_results(ds, results: Path, *, split: str, out: Path | None, max_frames: int | None,

@@ -403,8 +403,10 @@ def test_eval_errors_name_the_file_and_the_line(tmp_path, capsys):
             in err("--results", other))
     assert "--checkpoint and --results: give one" in err("--results", gt, "--checkpoint", tmp_path / "run")
     assert "give --checkpoint RUN" in err()
-    assert "--heatmaps-only and the decoder options need --checkpoint" in err("--results", gt, "--heatmaps-only")
+    assert "--heatmaps-only, --edges and the decoder options need --checkpoint" in err("--results", gt,
+                                                                                       "--heatmaps-only")
     assert "need --checkpoint" in err("--results", gt, "--peak-threshold", "0.2")
+    assert "need --checkpoint" in err("--results", gt, "--edges")
     elsewhere = tmp_path / "elsewhere.csv"
     elsewhere.write_text(lines[0] + "\n" + "99," + lines[1].split(",", 1)[1] + "\n")
     assert f"{elsewhere}: none of its 1 rows is of one of the" in err("--results", elsewhere)

@@ -175,6 +175,19 @@ def test_train_eval_predict_from_the_command_line(tiny, tmp_path):
         scored[cut] = sorted(map(key, json.loads((tmp_path / cut / "results.json").read_text())["instances"]))
     assert any(visib[k] < 0.5 for k in scored["0"])
     assert scored["0.5"] == [k for k in scored["0"] if visib[k] >= 0.5]
+    # --edges: the PAF along each edge's true segment, per object, into edges.json and a table.
+    ev = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
+                         "--split", "train", "--no-vsd", "--edges", "--out", str(tmp_path / "edges")],
+                        capture_output=True, text=True, env=env, timeout=600)
+    assert ev.returncode == 0, ev.stdout + ev.stderr
+    from kppaf_core.objects import keypoint_set as kps
+
+    doc = json.loads((tmp_path / "edges" / "edges.json").read_text())
+    ks = kps.load(ks_path)
+    (obj,) = doc["objects"]
+    assert obj["instances"] == len(scored["0.5"]) and len(obj["edges"]) == len(ks.edges)
+    assert [e["edge"] for e in obj["edges"]] == [list(e) for e in ks.edges]
+    assert "PAF support along the true edges" in ev.stdout and "| edge | keypoints | median support |" in ev.stdout
     bad = subprocess.run([*base, "eval", "--dataset", str(dataset), "--checkpoint", str(tmp_path / "run"),
                           "--min-visib", "1.5", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
                          env=env, timeout=600)
