@@ -748,7 +748,7 @@ def eval_(
     heatmaps_only: Annotated[bool, FlagCreatePairsOff] = False,
     max_frames: Annotated[int | None, _shown("None, every frame")] = None,
     convention: Annotated[Literal["keypoints", "bop", "posecnn"] | None,
-                          _shown("keypoints; posecnn for --results on the original YCB-Video layout")] = None,
+                          _shown("keypoints; posecnn on the original YCB-Video layout")] = None,
     vsd: bool = True,
     min_visib: float = 0.0,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
@@ -769,7 +769,8 @@ def eval_(
     rows. Its symmetries come from the dataset's models_info: the default --convention keypoints scores
     ADD(-S) with ADD-S for the objects models_info gives symmetries (a results file has no keypoint set),
     and --convention posecnn or bop give YCB-V's lists. On the original YCB-Video layout (no models_info)
-    the default is posecnn, the YCB-Video toolbox's list.
+    the default is posecnn, the YCB-Video toolbox's list, for a checkpoint too (whose keypoint sets may
+    declare symmetries the objects' textures break; ADD-S ignores them all).
 
     Args:
         dataset: Dataset root: BOP, or YCB-Video's original layout (data/NNNN/NNNNNN-meta.mat ...).
@@ -811,7 +812,9 @@ def eval_(
         convention = convention or ("posecnn" if ds.layout == "ycbv" else "keypoints")
         return _eval_results(ds, results, split=split, out=out, max_frames=max_frames, convention=convention,
                              vsd=vsd, min_visib=min_visib)
-    convention = convention or "keypoints"
+    # On YCB-Video's own layout its class ids are PoseCNN's: the field's list, whatever symmetries the
+    # training sets declared (a model may train with a shape's symmetry that the object's texture breaks).
+    convention = convention or ("posecnn" if ds.layout == "ycbv" else "keypoints")
     predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     obj_ids = {o.obj_id for o in predictor.objects}

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import REPO, ycb_mesh
 from dataset_factory import cube_corners_set
@@ -465,6 +466,14 @@ def test_the_shipped_synthetic_model_is_scored_on_the_real_frames(tmp_path):
         assert table[key]["n"] == 2 and 0.0 <= table[key]["det"] <= 100.0
     for name in ("002_master_chef_can", "004_sugar_box", "009_gelatin_box", "010_potted_meat_can"):
         assert f"| {name} |" in result.stdout
+    # YCB-Video's own convention (PoseCNN's list): the ADD column is the strict ADD of these four objects,
+    # though the model trained with the shapes' symmetries for three of them.
+    from kppaf_core.evaluation import metrics as M
+
+    instances = json.loads((tmp_path / "eval" / "results.json").read_text())["instances"]
+    for key in ("1", "3", "8", "9"):
+        add = [np.inf if i["add_mm"] is None else i["add_mm"] for i in instances if str(i["obj_id"]) == key]
+        assert table[key]["ADD"] == pytest.approx(M.auc_posecnn(np.array(add), M.ADD_AUC_MAX_MM)), key
 
 
 DEMO_BOX = REPO / "keypoint_sets" / "demo_models" / "box.pt"
