@@ -88,7 +88,8 @@ class Inspector:
             ``test`` is restricted to the frames of ``test_targets_bop19.json`` when that file exists.
         max_frames: browse at most this many frames.
         device: torch device of the networks.
-        convention: which objects the ADD column scores with ADD-S (see ``kppaf_core.evaluation.evaluate``).
+        convention: which objects the ADD column scores with ADD-S (see ``kppaf_core.evaluation.evaluate``);
+            None: ``posecnn`` on the original YCB-Video layout (as ``kppaf eval``), else ``keypoints``.
         min_visib: score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
         cache: keep network output, predictions and ground-truth geometry per frame (off only for the
             benchmark's uncached baseline: every request then runs the network).
@@ -102,7 +103,7 @@ class Inspector:
     def __init__(self, dataset_root: Path | str, *, checkpoints: Sequence[Path | str] = (),
                  results: Path | str | None = None, splits: Sequence[str] | None = None,
                  max_frames: int | None = None, device: str = "cpu",
-                 convention: Literal["keypoints", "bop", "posecnn"] = "keypoints", min_visib: float = 0.0,
+                 convention: Literal["keypoints", "bop", "posecnn"] | None = None, min_visib: float = 0.0,
                  cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect",
                  layout: str = "auto", score_batch: int | None = EVAL_BATCH_SIZE) -> None:
         from kppaf_core.evaluation.evaluate import object_models
@@ -125,6 +126,7 @@ class Inspector:
         self.obj_ids = sorted(gt_objs | pred_objs)
         self.scored_obj_ids = sorted(pred_objs)
         sym = {o.obj_id: o.symmetric for o in nets.specs.values()}
+        convention = convention or ("posecnn" if self.dataset.layout == "ycbv" else "keypoints")
         self.models = (object_models(self.dataset, self.scored_obj_ids, convention=convention,
                                      symmetric_by_keypoints=sym) if self.scored_obj_ids else {})
         geometry = _LazyGeometry(self.dataset, self.obj_ids, required=self.scored_obj_ids)

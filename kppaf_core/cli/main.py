@@ -987,7 +987,8 @@ def inspect_(
     host: str = "127.0.0.1",
     device: str = "cpu",
     max_frames: Annotated[int | None, _shown("None, every frame")] = None,
-    convention: Literal["keypoints", "bop", "posecnn"] = "keypoints",
+    convention: Annotated[Literal["keypoints", "bop", "posecnn"] | None,
+                          _shown("keypoints; posecnn on the original YCB-Video layout")] = None,
     min_visib: float = 0.0,
     layout: Literal["auto", "bop", "ycbv"] = "auto",
 ) -> int:
@@ -1009,7 +1010,7 @@ def inspect_(
         device: cpu, cuda or cuda:N.
         max_frames: Browse at most this many frames.
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
-            set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn).
+            set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn), as kppaf eval.
         min_visib: Score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
         layout: Dataset layout; auto tells them apart by their files.
     """

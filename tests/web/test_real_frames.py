@@ -113,6 +113,10 @@ def test_the_synthetic_model_on_real_frames_heatmaps_skeletons_and_poses(chromiu
         assert posed is not None, "the model posed no object on any real frame"
         table = c.get("/api/summary").json()["table"]
         assert {r["key"] for r in table} >= {"1", "3", "8", "9", "mean"}
+        # YCB-Video's convention, as kppaf eval's: the ADD column is the can's strict ADD, though the model
+        # trained with its shape's symmetry (which ADD-S, not ADD, forgives).
+        can = next(r for r in table if r["key"] == "1")
+        assert can["add"] < can["adds"], can
     page = chromium.new_page()
     problems: list[str] = []
     page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
