@@ -49,7 +49,9 @@ def assert_same_prediction(a, b) -> None:
         np.testing.assert_array_equal(x.inliers, y.inliers)
         if x.has_pose:
             np.testing.assert_allclose(x.R_cam_obj, y.R_cam_obj, atol=1e-5)
-            np.testing.assert_allclose(x.t_cam_obj_mm, y.t_cam_obj_mm, atol=1e-3)
+            # Relative too: float32 noise in the keypoints moves a far pose's depth by more (the ycbv model
+            # poses a false gelatin box at 2.8 m, 0.01 mm apart).
+            np.testing.assert_allclose(x.t_cam_obj_mm, y.t_cam_obj_mm, rtol=1e-5, atol=1e-3)
 
 
 def assert_same_maps(torch_pred: Predictor, onnx_pred: Predictor, rgb: np.ndarray) -> None:
