@@ -106,7 +106,7 @@ class Inspector:
                  convention: Literal["keypoints", "bop", "posecnn"] | None = None, min_visib: float = 0.0,
                  cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect",
                  layout: str = "auto", score_batch: int | None = EVAL_BATCH_SIZE) -> None:
-        from kppaf_core.evaluation.evaluate import object_models
+        from kppaf_core.evaluation.evaluate import default_convention, object_models
 
         if checkpoints and results is not None:
             raise ValueError("give checkpoints or a results CSV, not both")
@@ -126,7 +126,7 @@ class Inspector:
         self.obj_ids = sorted(gt_objs | pred_objs)
         self.scored_obj_ids = sorted(pred_objs)
         sym = {o.obj_id: o.symmetric for o in nets.specs.values()}
-        convention = convention or ("posecnn" if self.dataset.layout == "ycbv" else "keypoints")
+        convention = convention or default_convention(self.dataset)
         self.models = (object_models(self.dataset, self.scored_obj_ids, convention=convention,
                                      symmetric_by_keypoints=sym) if self.scored_obj_ids else {})
         geometry = _LazyGeometry(self.dataset, self.obj_ids, required=self.scored_obj_ids)

@@ -798,7 +798,7 @@ def eval_(
 
     from kppaf_core.learning import checkpoint as ckpt
     from kppaf_core.data.layout import open_dataset
-    from kppaf_core.evaluation.evaluate import evaluate_frames, format_table, write_report
+    from kppaf_core.evaluation.evaluate import default_convention, evaluate_frames, format_table, write_report
     from kppaf_core.inference.predict import Predictor
 
     _check_min_visib(min_visib)
@@ -807,14 +807,10 @@ def eval_(
     _check_eval_source(checkpoint, results, heatmaps_only=heatmaps_only, decode=decode, edges=edges)
     ds = open_dataset(dataset, layout=layout)
     split = split or ds.default_split
+    convention = convention or default_convention(ds)
     if results is not None:
-        # A YCB-Video root has no models_info to take symmetries from; its class ids are PoseCNN's.
-        convention = convention or ("posecnn" if ds.layout == "ycbv" else "keypoints")
         return _eval_results(ds, results, split=split, out=out, max_frames=max_frames, convention=convention,
                              vsd=vsd, min_visib=min_visib)
-    # On YCB-Video's own layout its class ids are PoseCNN's: the field's list, whatever symmetries the
-    # training sets declared (a model may train with a shape's symmetry that the object's texture breaks).
-    convention = convention or ("posecnn" if ds.layout == "ycbv" else "keypoints")
     predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     obj_ids = {o.obj_id for o in predictor.objects}

@@ -30,9 +30,17 @@ DETECTION_COLUMN = "det"
 """Table key of the detection rate (percent of the targets at least 10 % visible given a pose on >= 4 keypoints)."""
 
 __all__ = ["ObjectModel", "InstanceScore", "EvalResult", "object_models", "score_frame", "target_instances",
-           "evaluate_frames", "evaluate_results", "format_table", "curves_png", "write_report"]
+           "evaluate_frames", "evaluate_results", "format_table", "curves_png", "write_report",
+           "default_convention"]
 
 Convention = Literal["bop", "posecnn", "keypoints"]
+
+
+def default_convention(dataset) -> Convention:
+    """The convention a dataset is scored by unless one is asked for: on the original YCB-Video layout its
+    class ids are PoseCNN's, so the field's list (whatever symmetries a model's keypoint sets declare: a
+    shape's symmetry that the texture breaks, say); elsewhere the keypoint sets' and models_info's."""
+    return "posecnn" if dataset.layout == "ycbv" else "keypoints"
 
 _LOG = logging.getLogger(__name__)
 
