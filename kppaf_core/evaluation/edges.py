@@ -15,12 +15,14 @@ train on until the network tells the two sides apart. This is what found the sug
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 
 from kppaf_core.geometry import apply_affine, px_to_cell
+from kppaf_core.inference.grouping import paf_line_samples
 
 DEAD_EDGE = 0.1
 """Median support under which an edge is reported as not learnt (the grouping's default sample threshold
@@ -42,8 +44,9 @@ class EdgeSupport:
         """``(E,)`` median support per edge over the instances (NaN without any)."""
         if len(self.support) == 0:
             return np.full(len(self.edges), np.nan)
-        with np.errstate(all="ignore"):
-            return np.nanmedian(np.where(np.isfinite(self.support), self.support, np.nan), axis=0)
+        with warnings.catch_warnings():  # an edge never scored: NaN, without numpy's warning
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(self.support, axis=0)
 
     def dead(self, threshold: float = DEAD_EDGE) -> list[int]:
         """Indices of the edges whose median support is under ``threshold``."""
@@ -72,20 +75,11 @@ def segment_support(pafs: np.ndarray, uv_in_px: np.ndarray, edges: np.ndarray, *
     _, hm, wm = pafs.shape
     cells = px_to_cell(np.asarray(uv_in_px, dtype=np.float64), stride)  # (K, 2) x, y
     a, b = cells[edges[:, 0]], cells[edges[:, 1]]  # (E, 2)
-    d = b - a
-    length = np.hypot(d[:, 0], d[:, 1])
-    t = np.linspace(0.0, 1.0, num_samples)[None, :, None]  # (1, S, 1)
-    xy = a[:, None, :] + t * d[:, None, :]  # (E, S, 2)
-    cr = np.floor(xy + 0.5).astype(np.intp)
-    inside = ((cr[..., 0] >= 0) & (cr[..., 0] < wm) & (cr[..., 1] >= 0) & (cr[..., 1] < hm)).all(axis=1)
-    cr = np.clip(cr, 0, [wm - 1, hm - 1])
-    e = np.arange(len(edges))[:, None]
-    vx = pafs[2 * e, cr[..., 1], cr[..., 0]]  # (E, S)
-    vy = pafs[2 * e + 1, cr[..., 1], cr[..., 0]]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = d / length[:, None]
-        out = (vx * unit[:, 0:1] + vy * unit[:, 1:2]).mean(axis=1)
-    return np.where(inside & (length > 1e-9), out, np.nan)
+    dots, length = paf_line_samples(pafs, a, b, 2 * np.arange(len(edges)), num_samples)
+    # The grouping clips samples into the map; an edge with an end point outside it is not scored here.
+    ends = np.floor(np.concatenate([a, b]) + 0.5).reshape(2, -1, 2)  # (2, E, 2) nearest cells
+    inside = ((ends >= 0) & (ends < [wm, hm])).all(axis=(0, 2))
+    return np.where(inside & (length > 1e-9), dots.mean(axis=1), np.nan)
 
 
 def edge_support(predictor, frames: Sequence, *, min_visib: float = 0.5,

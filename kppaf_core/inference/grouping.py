@@ -126,6 +126,35 @@ def _pairs(kp: np.ndarray, edges: np.ndarray, num_keypoints: int) -> tuple[np.nd
     return eid, order[starts[ea[eid]] + la], order[starts[eb[eid]] + lb]
 
 
+def paf_line_samples(pafs: np.ndarray, start: np.ndarray, end: np.ndarray, x_channel: np.ndarray,
+                     num_samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """The PAF along segments, as the grouping reads it: ``num_samples`` points from ``start`` to ``end``
+    (map cells, end points included), each at its nearest cell (clipped into the map), dotted with the
+    segment's unit direction.
+
+    Args:
+        pafs: ``(C, Hm, Wm)``; start, end: ``(T, 2)`` cells as (x, y); x_channel: ``(T,)`` each segment's x
+            channel in ``pafs`` (y follows it).
+
+    Returns:
+        ``dots (T, S)`` and the segments' lengths ``(T,)`` in cells (a zero-length segment's dots are 0).
+    """
+    _, hm, wm = pafs.shape
+    d = end - start  # (T, 2)
+    norm = np.hypot(d[:, 0], d[:, 1])  # (T,) cells
+    unit = d / np.where(norm > 1e-9, norm, 1.0)[:, None]  # (T, 2)
+    t = np.arange(num_samples)[:, None] / (num_samples - 1)  # (S, 1) end points included
+    xy = start[:, None, :] + t * d[:, None, :]  # (T, S, 2) sample points in cells
+    # Nearest cell. Truncating x + 0.5 differs from flooring only below 0, which the clip maps to 0 anyway.
+    cr = (xy + 0.5).astype(np.intp)  # (T, S, 2)
+    np.maximum(cr, 0, out=cr)
+    np.minimum(cr, np.array([wm - 1, hm - 1]), out=cr)
+    flat = cr[..., 0] + wm * cr[..., 1] + (hm * wm) * x_channel[:, None]  # (T, S) into each edge's x channel
+    pf = np.ascontiguousarray(pafs, dtype=np.float32).ravel()
+    vec = pf[flat[..., None] + np.array([0, hm * wm])].astype(np.float64)  # (T, S, 2) PAF (x, y)
+    return (vec @ unit[:, :, None])[..., 0], norm
+
+
 def _score_all_pairs(
     peaks: Peaks, pafs: np.ndarray, edges: np.ndarray, num_keypoints: int, cfg: GroupConfig, image_h: int,
     channel: np.ndarray | None = None,
@@ -139,30 +168,16 @@ def _score_all_pairs(
         ``edge (T,)``, ``a (T,)``, ``b (T,)`` peak indices and ``score (T,)`` of the accepted pairs, ordered by
         edge, then descending score, then a, then b.
     """
-    _, hm, wm = pafs.shape
     eid, a, b = _pairs(peaks.kp, edges, num_keypoints)
     if len(eid) == 0:
         z = np.zeros(0, np.int64)
         return z, z, z, np.zeros(0)
 
     cells = px_to_cell(peaks.uv_px, cfg.stride)  # (M, 2) as (x, y) in cells
-    pa = cells[a]  # (T, 2)
-    d = cells[b] - pa  # (T, 2)
-    norm = np.hypot(d[:, 0], d[:, 1])  # (T,) cells
+    x_channel = 2 * eid if channel is None else channel[eid]  # (T,)
+    dots, norm = paf_line_samples(pafs, cells[a], cells[b], x_channel, cfg.num_samples)
     ok_len = norm > 1e-9
     safe_norm = np.where(ok_len, norm, 1.0)
-    unit = d / safe_norm[:, None]  # (T, 2)
-    t = np.arange(cfg.num_samples)[:, None] / (cfg.num_samples - 1)  # (S, 1) end points included
-    xy = pa[:, None, :] + t * d[:, None, :]  # (T, S, 2) sample points in cells
-    # Nearest cell. Truncating x + 0.5 differs from flooring only below 0, which the clip maps to 0 anyway.
-    cr = (xy + 0.5).astype(np.intp)  # (T, S, 2)
-    np.maximum(cr, 0, out=cr)
-    np.minimum(cr, np.array([wm - 1, hm - 1]), out=cr)
-    x_channel = 2 * eid if channel is None else channel[eid]  # (T,)
-    flat = cr[..., 0] + wm * cr[..., 1] + (hm * wm) * x_channel[:, None]  # (T, S) into each edge's x channel
-    pf = np.ascontiguousarray(pafs, dtype=np.float32).ravel()
-    vec = pf[flat[..., None] + np.array([0, hm * wm])].astype(np.float64)  # (T, S, 2) PAF (x, y)
-    dots = (vec @ unit[:, :, None])[..., 0]  # (T, S)
     score = np.add.reduce(dots, axis=1) / cfg.num_samples
     if cfg.long_limb_penalty:
         score += np.minimum(0.5 * image_h / (safe_norm * cfg.stride) - 1.0, 0.0)
