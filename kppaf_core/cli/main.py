@@ -251,8 +251,9 @@ def symmetries(
         if wrong:
             raise ValueError(f"--keep {' '.join(map(str, wrong))}: {mesh} has suggestions 1 to {len(found)}"
                              if found else f"--keep: {mesh} has no suggestion to keep")
-        found = [found[k - 1] for k in dict.fromkeys(keep)]
-        print(f"keeping {', '.join(map(str, dict.fromkeys(keep)))}")
+        kept = list(dict.fromkeys(keep))  # each once, in the order given
+        found = [found[k - 1] for k in kept]
+        print(f"keeping {', '.join(map(str, kept))}")
     discrete, continuous = suggestions_to_symmetries(found)
     bop = to_bop(discrete, continuous)
     print("as in BOP's models_info.json:")
