@@ -497,6 +497,10 @@ class DataConfig:
     """Largest Gaussian blur sigma in network-input pixels (drawn uniformly from a third of it)."""
     noise_std: float = _num(0.0, 0.0, 1.0)
     """Largest standard deviation of added Gaussian sensor noise, in [0, 1] intensity (0: off)."""
+    mix: tuple[float, ...] = _num((), 0.0, None)
+    """With several training datasets (kppaf train --dataset A B ...): the share of each epoch's samples drawn
+    from each, in that order (normalised; a small set is repeated to fill its share). Empty: every frame of
+    every dataset once an epoch."""
     min_visib_fract: float = _num(0.0, 0.0, 1.0)
     """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
 
@@ -539,10 +543,41 @@ class TrainConfig:
     fg_weight: float = _num(1.0, 0.0, None, lo_open=True)
     """Weight of the squared error on cells near keypoints and edges (label non-zero) against 1 elsewhere;
     1 is OpenPose's plain MSE. Larger values learn the sparse blobs sooner on a small budget."""
+    freeze: Literal["none", "pretrained", "backbone"] = "none"
+    """Layers not trained: none; pretrained: the ImageNet part of the backbone (EfficientNet-Lite0's stem and
+    blocks; the extra convs and the stages train); backbone: the whole backbone (only the stages train).
+    Frozen layers keep their weights and batch-norm statistics."""
+    feature_cache: int = _num(0, 0, 64, integer=True)
+    """With freeze: compute the frozen layers' features once for this many augmented copies of each training
+    frame and train on them (epoch e sees copy e mod N); 0 runs the frozen layers at every step."""
+    feature_cache_mb: int = _num(4096, 1, None, integer=True)
+    """Largest memory the feature cache may take (MiB); a run whose cache would be larger is refused."""
 
     def __post_init__(self) -> None:
         _check_fields(self, "train")
         _check_choice(self, "train", "schedule", ("cosine", "constant"))
+        _check_choice(self, "train", "freeze", FREEZE_CHOICES)
+        if self.feature_cache and self.freeze == "none":
+            raise ValueError(f"train.feature_cache {self.feature_cache}: the cache holds frozen layers' features; "
+                             "give train.freeze pretrained or backbone, or feature_cache 0")
+
+
+FREEZE_CHOICES: tuple[str, ...] = ("none", "pretrained", "backbone")
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """One more training dataset of a run, mixed with the run's own (RunConfig.dataset)."""
+
+    dataset: str
+    """Dataset root: BOP or the original YCB-Video layout."""
+    split: str = "train"
+    """Split (YCB-Video: an image set or a .txt list of frames NNNN/NNNNNN)."""
+    layout: str = "auto"
+    """Dataset layout: auto, bop or ycbv."""
+
+    def __post_init__(self) -> None:
+        _check_choice(self, "run", "layout", ("auto", "bop", "ycbv"))
 
 
 @dataclass(frozen=True)
@@ -565,10 +600,19 @@ class RunConfig:
     init: str | None = None
     """A checkpoint whose network weights a new run starts from (fine-tuning; its objects and model config
     are the run's); None: ImageNet or random initialisation as model says."""
+    extra_datasets: tuple[DataSource, ...] = ()
+    """More training datasets (each its own layout and split), mixed with dataset as data.mix says."""
 
     def __post_init__(self) -> None:
         _check_fields(self, "run")
         _check_choice(self, "run", "layout", ("auto", "bop", "ycbv"))
+        mix = self.data.mix
+        if mix:
+            n = 1 + len(self.extra_datasets)
+            if len(mix) != n:
+                raise ValueError(f"data.mix {list(mix)}: give one weight per training dataset ({n}), got {len(mix)}")
+            if not sum(mix) > 0:
+                raise ValueError(f"data.mix {list(mix)}: at least one weight must be positive")
 
 
 # ----------------------------------------------------------------------------------------------------------

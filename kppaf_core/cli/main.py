@@ -337,7 +337,7 @@ def _sets_for_network(paths: Sequence[Path], start, init: Path) -> list:
 def train(
     *,
     out: Path,
-    dataset: Annotated[Path | None, _needed("for a new run; --resume takes the run's own")] = None,
+    dataset: Annotated[tuple[Path, ...], _needed("for a new run; --resume takes the run's own")] = (),
     keypoints: Annotated[tuple[Path, ...], _needed("for a new run, unless --init")] = (),
     obj_id: Annotated[tuple[int, ...], _needed("for a new run, unless --init")] = (),
     device: str = "cpu",
@@ -350,7 +350,7 @@ def train(
     optim: Annotated[TrainConfig, arg(name="train")] = TrainConfig(),
     decode: DecodeConfig = DecodeConfig(),
     extend_to: Annotated[int | None, _shown("None, the run's own number of steps")] = None,
-    split: Annotated[str | None, _shown("None, --train-split")] = None,
+    split: Annotated[tuple[str, ...], _shown("--train-split")] = (),
     layout: Literal["auto", "bop", "ycbv"] = "auto",
     init: Annotated[Path | None, _shown("None, a new network")] = None,
 ) -> int:
@@ -372,7 +372,9 @@ def train(
 
     Args:
         out: Run folder.
-        dataset: Dataset root: BOP, or YCB-Video's original layout (data/NNNN/NNNNNN-meta.mat ...).
+        dataset: Dataset root: BOP, or YCB-Video's original layout (data/NNNN/NNNNNN-meta.mat ...). Several
+            roots (--dataset A B) train on all of them, each in its own layout, mixed by --data.mix (e.g. a few
+            real frames with a synthetic set, so that what the real frames do not show is not forgotten).
         keypoints: Keypoint-set JSON per object, in the order of --obj-id.
         obj_id: Object id per keypoint set (BOP obj_id; YCB-Video: the 1-based class index).
         device: cpu, cuda or cuda:N.
@@ -382,7 +384,7 @@ def train(
         val_split: Split scored (AuC) after each epoch; empty to skip; skipped with a note when left at test
             and the dataset has no such split.
         split: Same as --train-split (YCB-Video: an image set, image_sets/NAME.txt, or a path to a .txt list of
-            frames NNNN/NNNNNN; data: every frame).
+            frames NNNN/NNNNNN; data: every frame); with several --dataset, one split per dataset.
         layout: Dataset layout; auto tells them apart by their files.
         init: Fine-tune: start a new run from this checkpoint's weights, keypoint sets, obj_ids and network
             (e.g. a model trained on synthetic frames, on real ones); the optimiser and schedule start anew.
@@ -421,7 +423,7 @@ def train(
                 sets = _sets_for_network(keypoints, start, init)
             print(f"fine-tuning {start.path} (step {start.step}): obj_ids {list(obj_id)}"
                   + (", keypoint sets from --keypoints" if keypoints else ""))
-        if dataset is None or not (init is not None or (keypoints and obj_id)):
+        if not dataset or not (init is not None or (keypoints and obj_id)):
             raise ValueError("a new run needs --dataset, and --keypoints with --obj-id or --init CHECKPOINT "
                              "(or --resume to continue --out)")
         if init is None:
@@ -436,19 +438,34 @@ def train(
         _check_strides(model_cfg, labels, decode)
         from kppaf_core.data.layout import open_dataset
 
-        ds = open_dataset(dataset, layout=layout)
-        if split is not None and train_split not in ("train", split):
-            raise ValueError(f"--split {split} and --train-split {train_split}: give one of them")
-        train_split = split or train_split
-        if ds.layout == "ycbv" and split is None and train_split == "train" and "train" not in ds.splits():
-            train_split = ds.default_split  # a YCB-Video root without image_sets/train.txt: every frame
-            print(f"{dataset}: no image set 'train': training on every frame under data/ (--split NAME to choose)")
+        from kppaf_core.config import DataSource
+
+        if split and len(split) != len(dataset):
+            raise ValueError(f"--split {' '.join(split)}: give one split per --dataset ({len(dataset)})")
+        if data.mix and len(data.mix) != len(dataset):
+            raise ValueError(f"--data.mix {' '.join(f'{w:g}' for w in data.mix)}: give one weight per --dataset "
+                             f"({len(dataset)})")
+        if len(split) > 1 and train_split != "train":
+            raise ValueError("--train-split with several --dataset: give --split, one per dataset")
+        chosen = []
+        for d, root in enumerate(dataset):
+            ds = open_dataset(root, layout=layout)
+            s = split[d] if split else None
+            if d == 0 and s is not None and train_split not in ("train", s):
+                raise ValueError(f"--split {s} and --train-split {train_split}: give one of them")
+            name = s or (train_split if d == 0 else "train")
+            if ds.layout == "ycbv" and s is None and name == "train" and "train" not in ds.splits():
+                name = ds.default_split  # a YCB-Video root without image_sets/train.txt: every frame
+                print(f"{root}: no image set 'train': training on every frame under data/ (--split NAME to choose)")
+            chosen.append((root, ds, name))
+        (root0, ds, train_split), extra = chosen[0], chosen[1:]
         if val_split == "test" and "test" not in ds.splits():
-            print(f"{dataset}: no split 'test': no validation (--val-split NAME to choose one)")
+            print(f"{root0}: no split 'test': no validation (--val-split NAME to choose one)")
             val_split = None
-        cfg = RunConfig(dataset=str(dataset), obj_ids=tuple(obj_id), train_split=train_split,
+        cfg = RunConfig(dataset=str(root0), obj_ids=tuple(obj_id), train_split=train_split,
                         val_split=val_split or None, model=model_cfg, data=data, labels=labels, train=optim,
-                        decode=decode, layout=ds.layout, init=None if init is None else str(ckpt.resolve(init)))
+                        decode=decode, layout=ds.layout, init=None if init is None else str(ckpt.resolve(init)),
+                        extra_datasets=tuple(DataSource(str(r), n, e.layout) for r, e, n in extra))
     metrics = run_train(cfg, sets, out, device=device, resume=resume, progress=True)
     end = ckpt.load(out)
     print(f"done: {end.path} at step {end.step} ({_epoch_of(end)})")

@@ -173,6 +173,26 @@ def training_frames(dataset, split: str, obj_ids: Sequence[int]) -> FrameIndex:
     return frame_index(dataset, split).having(obj_ids)
 
 
+class ConcatFrames(Sequence):
+    """The frames of several datasets one after the other, as one sequence; each part stays as it is (a
+    lazy ``FrameIndex`` builds a frame only when it is asked for). ``starts[d]``: the index of part ``d``'s
+    first frame."""
+
+    def __init__(self, parts: Sequence[Sequence]):
+        self.parts = list(parts)
+        self.starts = np.cumsum([0] + [len(p) for p in self.parts]).tolist()
+
+    def __len__(self) -> int:
+        return self.starts[-1]
+
+    def __getitem__(self, index: int):
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"frame {index} of {len(self)}")
+        index %= len(self)
+        d = int(np.searchsorted(self.starts, index, side="right")) - 1
+        return self.parts[d][index - self.starts[d]]
+
+
 class PoseDataset:
     """A map-style dataset (usable with ``torch.utils.data.DataLoader``) of training samples.
 
@@ -189,7 +209,7 @@ class PoseDataset:
         if not objects:
             raise ValueError("at least one object class is needed")
         # A FrameIndex stays one (each frame built when its sample is drawn); other sequences are copied.
-        self.frames = frames if isinstance(frames, FrameIndex) else list(frames)
+        self.frames = frames if isinstance(frames, (FrameIndex, ConcatFrames)) else list(frames)
         self.objects = list(objects)
         self.data = data
         self.labels = labels
@@ -205,6 +225,24 @@ class PoseDataset:
         self.epoch = epoch
 
     def __getitem__(self, index: int) -> dict:
+        img, per_class = self.sample(index)
+        heatmaps, pafs = self.render(per_class)
+        return {
+            "image": img,  # (3, H, W)
+            "heatmaps": heatmaps,  # (sum K + 1, H/8, W/8)
+            "pafs": pafs,  # (sum 2E, H/8, W/8)
+            "index": index,
+        }
+
+    def render(self, per_class: list) -> tuple[np.ndarray, np.ndarray]:
+        """The labels of a ``sample``'s keypoints: heatmaps ``(sum K + 1, H/8, W/8)``, PAFs ``(sum 2E, H/8,
+        W/8)``."""
+        return render_labels_multi(per_class, image_hw=self.data.input_hw, cfg=self.labels)
+
+    def sample(self, index: int) -> tuple[np.ndarray, list]:
+        """The augmented image ``(3, H, W) float32`` of frame ``index`` (this epoch's augmentation) and, per
+        object class, its keypoints in input pixels, their visibility and the edges (what ``render`` draws
+        the labels from)."""
         import cv2
 
         frame = self.frames[index]
@@ -242,10 +280,4 @@ class PoseDataset:
             visible = label_visibility(uv, z, (h, w), self.labels, mask_visib=masks, depth_mm=depth)
             uv_in = apply_affine(A, np.nan_to_num(uv))
             per_class.append((uv_in, visible, spec.edges))
-        heatmaps, pafs = render_labels_multi(per_class, image_hw=(hi, wi), cfg=self.labels)
-        return {
-            "image": np.ascontiguousarray(img.transpose(2, 0, 1)),  # (3, H, W)
-            "heatmaps": heatmaps,  # (sum K + 1, H/8, W/8)
-            "pafs": pafs,  # (sum 2E, H/8, W/8)
-            "index": index,
-        }
+        return np.ascontiguousarray(img.transpose(2, 0, 1)), per_class  # (3, H, W)

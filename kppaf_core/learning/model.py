@@ -29,7 +29,7 @@ import logging
 import re
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import torch
 from torch import nn
@@ -426,7 +426,10 @@ class OpenPoseNet(nn.Module):
             )
         if not x.is_floating_point():
             raise ValueError(f"input should be float RGB in [0, 1], got dtype {x.dtype}")
-        feats = self.backbone((x - self.mean) / self.std)  # (B, F, H/8, W/8)
+        return self.stages_from(self.backbone((x - self.mean) / self.std))  # backbone: (B, F, H/8, W/8)
+
+    def stages_from(self, feats: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The stages on the backbone's features ``(B, F, H/8, W/8)``: ``forward``'s ``(heatmaps, pafs)``."""
         heatmap, paf = self.stages[0](feats)
         heatmaps, pafs = [heatmap], [paf]
         for stage in self.stages[1:]:
@@ -435,6 +438,40 @@ class OpenPoseNet(nn.Module):
             heatmaps.append(heatmap)
             pafs.append(paf)
         return heatmaps, pafs
+
+
+class FrozenSplit(NamedTuple):
+    """A network cut where its frozen layers end (``train.freeze``): ``trunk(x)`` runs the frozen layers on
+    the network's input ``(B, 3, H, W)`` in [0, 1] (normalisation included), ``rest(f)`` the trained ones on
+    their output, so that ``rest(trunk(x)) == net(x)``; ``frozen`` lists the frozen modules."""
+
+    trunk: Callable[[torch.Tensor], torch.Tensor]
+    rest: Callable[[torch.Tensor], tuple[list[torch.Tensor], list[torch.Tensor]]]
+    frozen: list[nn.Module]
+
+
+def frozen_split(net: OpenPoseNet, freeze: str) -> FrozenSplit:
+    """Cut ``net`` for ``freeze``: ``pretrained`` (EfficientNet-Lite0's ImageNet stem and blocks; the extra
+    convs and the stages train) or ``backbone`` (the whole backbone; the stages train).
+
+    Raises:
+        ValueError: another ``freeze``, or ``pretrained`` on a backbone other than EfficientNet-Lite0 (the
+            only one with shipped ImageNet weights).
+    """
+
+    def norm(x: torch.Tensor) -> torch.Tensor:
+        return (x - net.mean) / net.std
+
+    if freeze == "backbone":
+        return FrozenSplit(lambda x: net.backbone(norm(x)), net.stages_from, [net.backbone])
+    if freeze == "pretrained":
+        bb = net.backbone
+        if not isinstance(bb, EfficientNetLiteBackbone):
+            raise ValueError(f"train.freeze pretrained: only the efficientnet-lite0 backbone has pretrained layers "
+                             f"(this network's is {net.cfg.backbone}); use train.freeze backbone")
+        return FrozenSplit(lambda x: bb.blocks(bb.stem(norm(x))), lambda f: net.stages_from(bb.cpm(f)),
+                           [bb.stem, bb.blocks])
+    raise ValueError(f"train.freeze {freeze!r}: should be 'pretrained' or 'backbone'")
 
 
 def fuse_batch_norm(model: nn.Module) -> nn.Module:

@@ -52,17 +52,25 @@ class EpochSampler:
     each split evenly over the ranks, starting at global batch ``start_batch`` (for resuming)."""
 
     def __init__(self, n: int, batch_size: int, *, seed: int, epoch: int, rank: int, world_size: int,
-                 start_batch: int = 0):
+                 start_batch: int = 0, mix: tuple[Sequence[int], Sequence[float]] | None = None):
         self.n, self.batch_size, self.seed, self.epoch = n, batch_size, seed, epoch
         self.rank, self.world_size, self.start_batch = rank, world_size, start_batch
+        self.mix = mix
         if not 0 <= start_batch <= self.batches_per_epoch():
             raise ValueError(f"start_batch {start_batch}: expected 0..{self.batches_per_epoch()} (batches an epoch)")
 
     def batches_per_epoch(self) -> int:
         return self.n // self.batch_size  # the last partial batch is dropped: every step has a full batch
 
+    def order(self) -> np.ndarray:
+        """The epoch's ``(n,)`` frame indices: a permutation, or with ``mix`` (the datasets' sizes and
+        weights) ``mixed_order``'s draw."""
+        if self.mix is not None:
+            return mixed_order(*self.mix, seed=self.seed, epoch=self.epoch)
+        return np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
+
     def __iter__(self) -> Iterator[int]:
-        perm = np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
+        perm = self.order()
         per_rank = self.batch_size // self.world_size
         for b in range(self.start_batch, self.batches_per_epoch()):
             batch = perm[b * self.batch_size : (b + 1) * self.batch_size]
@@ -70,6 +78,38 @@ class EpochSampler:
 
     def __len__(self) -> int:
         return (self.batches_per_epoch() - self.start_batch) * (self.batch_size // self.world_size)
+
+
+def mix_counts(sizes: Sequence[int], weights: Sequence[float]) -> np.ndarray:
+    """Samples an epoch draws from each dataset: ``sum(sizes)`` in all, shared out by ``weights``
+    (largest remainders); a dataset without frames gets none."""
+    sizes = np.asarray(sizes, np.int64)
+    w = np.where(sizes > 0, np.asarray(weights, np.float64), 0.0)
+    if not w.sum() > 0:
+        raise ValueError(f"mix {list(weights)}: no dataset with frames has a positive weight (sizes {sizes.tolist()})")
+    n = int(sizes.sum())
+    exact = w / w.sum() * n
+    counts = np.floor(exact).astype(np.int64)
+    counts[np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]] += 1
+    return counts
+
+
+def mixed_order(sizes: Sequence[int], weights: Sequence[float], *, seed: int, epoch: int) -> np.ndarray:
+    """One epoch's frame indices into the datasets laid one after the other (``ConcatFrames``): each dataset
+    gives ``mix_counts`` samples, its frames in a fresh permutation, repeated when it has fewer frames than
+    its share (a small real set mixed into a large synthetic one), then all shuffled. A function of (seed,
+    epoch), as the plain permutation, so a resumed run sees the same samples."""
+    counts = mix_counts(sizes, weights)
+    starts = np.cumsum([0] + list(sizes))
+    parts = []
+    for d, (size, count) in enumerate(zip(sizes, counts)):
+        if count == 0:
+            continue
+        rng = np.random.default_rng([seed, epoch, d + 1])
+        reps = -(-int(count) // int(size))
+        parts.append(starts[d] + np.concatenate([rng.permutation(size) for _ in range(reps)])[:count])
+    order = np.concatenate(parts)
+    return order[np.random.default_rng([seed, epoch]).permutation(len(order))]
 
 
 def lr_at(step: int, total: int, cfg) -> float:
@@ -201,6 +241,86 @@ def training_frames(dataset, cfg: RunConfig) -> Sequence:
     return frames_showing(dataset, cfg.train_split, cfg.obj_ids)
 
 
+def all_training_frames(ds, cfg: RunConfig) -> tuple[Sequence, list[int]]:
+    """The frames of the run's dataset (``ds``, open) and of each of its ``extra_datasets``, one after the
+    other (``ConcatFrames`` when there are extra datasets), and the number from each. An extra dataset with
+    no frame of the run's objects is an error naming it."""
+    from kppaf_core.data.layout import open_dataset
+    from kppaf_core.learning.dataset import ConcatFrames
+    from kppaf_core.learning.dataset import training_frames as frames_showing
+
+    first = training_frames(ds, cfg)
+    if not cfg.extra_datasets:
+        return first, [len(first)]
+    parts = [first]
+    for src in cfg.extra_datasets:
+        extra = open_dataset(src.dataset, layout=src.layout)
+        frames = frames_showing(extra, src.split, cfg.obj_ids)
+        if not len(frames):
+            raise ValueError(f"{src.dataset} split {src.split!r}: no frame shows obj_ids {list(cfg.obj_ids)}")
+        parts.append(frames)
+    return ConcatFrames(parts), [len(p) for p in parts]
+
+
+class FeatureCache:
+    """The frozen layers' features of ``copies`` augmented versions of every training frame, computed once
+    (``train.feature_cache``): copy ``a`` is the dataset's augmentation of epoch ``a``, so epoch ``e`` trains
+    on copy ``e mod copies``. Features are kept as float16 ``(copies, N, C, H/8, W/8)`` (or the frozen cut's
+    stride), with each sample's keypoints for its labels (drawn at each step, a millisecond each)."""
+
+    def __init__(self, train_set: PoseDataset, trunk, *, copies: int, limit_mb: int, device: str,
+                 batch: int = 16, progress: bool = False):
+        import torch
+
+        n = len(train_set)
+        with torch.no_grad():
+            probe = trunk(torch.zeros((1, 3, *train_set.data.input_hw), device=device))
+        shape = tuple(probe.shape[1:])  # (C, h, w)
+        need_mb = copies * n * int(np.prod(shape)) * 2 / 2**20
+        if need_mb > limit_mb:
+            raise ValueError(f"train.feature_cache {copies}: {copies} copies of {n} frames' features {shape} take "
+                             f"{need_mb:.0f} MiB, more than train.feature_cache_mb {limit_mb}; give fewer copies, "
+                             f"fewer frames (train.max_train_frames) or a larger limit")
+        self.copies, self.n, self.shape, self.mb = copies, n, shape, need_mb
+        self.features = torch.empty((copies, n, *shape), dtype=torch.float16)
+        self.keypoints: list[list] = [[None] * n for _ in range(copies)]
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=copies * n, unit="frame", desc=f"feature cache ({need_mb:.0f} MiB)", dynamic_ncols=True)
+        epoch = train_set.epoch
+        try:
+            for a in range(copies):
+                train_set.set_epoch(a)
+                for i0 in range(0, n, batch):
+                    idx = range(i0, min(n, i0 + batch))
+                    imgs = []
+                    for i in idx:
+                        img, per_class = train_set.sample(i)
+                        imgs.append(img)
+                        self.keypoints[a][i] = per_class
+                    x = torch.from_numpy(np.stack(imgs)).to(device)  # (b, 3, H, W)
+                    with torch.no_grad():
+                        self.features[a, i0 : i0 + len(idx)] = trunk(x).to("cpu", torch.float16)
+                    if bar is not None:
+                        bar.update(len(idx))
+        finally:
+            train_set.set_epoch(epoch)
+            if bar is not None:
+                bar.close()
+
+    def batch(self, train_set: PoseDataset, epoch: int, indices: Sequence[int]) -> dict:
+        """Features ``(B, C, h, w) float32`` and labels of the samples ``indices`` for ``epoch``."""
+        import torch
+
+        a = epoch % self.copies
+        labels = [train_set.render(self.keypoints[a][i]) for i in indices]
+        return {"features": self.features[a, list(indices)].float(),
+                "heatmaps": torch.from_numpy(np.stack([h for h, _ in labels])),  # (B, K+1, Hm, Wm)
+                "pafs": torch.from_numpy(np.stack([p for _, p in labels]))}  # (B, 2E, Hm, Wm)
+
+
 def average_checkpoints(paths: Sequence[Path | str], *, dataset: Path | str | None = None, bn_frames: int = 256,
                         seed: int = 0) -> dict:
     """The mean of the weights of several checkpoints of one network (a "model soup", as in SWA), with the
@@ -311,9 +431,14 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         raise ValueError(f"model.num_classes {cfg.model.num_classes} != {len(objects)} objects")
     ds = open_dataset(cfg.dataset, layout=cfg.layout)
     check_keypoints_on_models(ds, sets, cfg.obj_ids)
-    frames = training_frames(ds, cfg)
+    for src in cfg.extra_datasets:
+        check_keypoints_on_models(open_dataset(src.dataset, layout=src.layout), sets, cfg.obj_ids)
+    frames, sizes = all_training_frames(ds, cfg)
     if tc.max_train_frames is not None:
+        if cfg.extra_datasets:
+            raise ValueError("train.max_train_frames cuts one dataset; with extra datasets use their splits")
         frames = frames[: tc.max_train_frames]
+        sizes = [len(frames)]
     if len(frames) < tc.batch_size:
         raise ValueError(f"{cfg.dataset} split {cfg.train_split!r}: {len(frames)} frames show obj_ids "
                          f"{list(cfg.obj_ids)}, fewer than one batch of {tc.batch_size}")
@@ -333,7 +458,15 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
 
         initialise_backbone(model)
     model = model.to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    split = None
+    if tc.freeze != "none":
+        from kppaf_core.learning.model import frozen_split
+
+        split = frozen_split(model, tc.freeze)
+        for m in split.frozen:
+            m.requires_grad_(False)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=tc.lr,
+                            weight_decay=tc.weight_decay)
     steps_per_epoch = len(frames) // tc.batch_size
     total_steps = tc.max_steps if tc.max_steps is not None else tc.epochs * steps_per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, total_steps, tc))
@@ -363,7 +496,10 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         raise ValueError(f"{path} exists: pass --resume to continue that run, or choose another --out")
     if di.is_main:
         atomic_write_text(out_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-    net = DistributedDataParallel(model) if di.world_size > 1 else model
+    # DDP wraps the whole network's forward; a frozen run calls its trained part directly, so it averages the
+    # gradients over the processes itself.
+    net = DistributedDataParallel(model) if di.world_size > 1 and split is None else model
+    trained = [p for p in model.parameters() if p.requires_grad]
 
     def save(metrics_now: dict) -> None:
         if di.is_main:
@@ -377,6 +513,15 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
 
         bar = tqdm(total=total_steps, initial=step, unit="step", dynamic_ncols=True)
     samples_per_step = tc.batch_size // di.world_size
+    cache = None
+    if split is not None and tc.feature_cache:
+        for m in split.frozen:
+            m.eval()
+        cache = FeatureCache(train_set, split.trunk, copies=tc.feature_cache, limit_mb=tc.feature_cache_mb,
+                             device=device, progress=progress and di.is_main)
+        log.info("feature cache: %d copies of %d frames, %s each, %.0f MiB", cache.copies, cache.n, cache.shape,
+                 cache.mb)
+    mix = (sizes, cfg.data.mix) if cfg.data.mix else None
     log_file = out_dir / "log.jsonl"
     if di.is_main and resume:
         _truncate_log(log_file, step)
@@ -387,23 +532,46 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             continue
         train_set.set_epoch(epoch)
         sampler = EpochSampler(len(frames), tc.batch_size, seed=tc.seed, epoch=epoch, rank=di.rank,
-                               world_size=di.world_size, start_batch=start_batch)
-        loader = DataLoader(train_set, batch_size=samples_per_step, sampler=sampler, num_workers=tc.num_workers,
-                            collate_fn=_collate, drop_last=True, persistent_workers=False)
+                               world_size=di.world_size, start_batch=start_batch, mix=mix)
+        if cache is None:
+            loader = DataLoader(train_set, batch_size=samples_per_step, sampler=sampler,
+                                num_workers=tc.num_workers, collate_fn=_collate, drop_last=True,
+                                persistent_workers=False)
+        else:
+            order = list(sampler)
+            loader = (cache.batch(train_set, epoch, order[i : i + samples_per_step])
+                      for i in range(0, len(order) - samples_per_step + 1, samples_per_step))
         net.train()
+        if split is not None:  # frozen layers keep their batch-norm statistics
+            for m in split.frozen:
+                m.eval()
         t_last, seen, epoch_done = time.perf_counter(), 0, False
         # Shown from 1 (the bar and the printed lines alike); the checkpoint and log.jsonl keep the index.
         shown_epoch = epoch + 1
         shown_epochs = epoch + math.ceil((total_steps - epoch_start) / steps_per_epoch)
         for batch in loader:
-            x = batch["image"].to(device, non_blocking=True)
             hm_gt = batch["heatmaps"].to(device, non_blocking=True)
             paf_gt = batch["pafs"].to(device, non_blocking=True)
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
-                heatmaps, pafs = net(x)
+                if cache is not None:
+                    x = batch["features"].to(device, non_blocking=True)
+                    heatmaps, pafs = split.rest(x)
+                elif split is not None:
+                    x = batch["image"].to(device, non_blocking=True)
+                    with torch.no_grad():
+                        f = split.trunk(x)
+                    heatmaps, pafs = split.rest(f)
+                else:
+                    x = batch["image"].to(device, non_blocking=True)
+                    heatmaps, pafs = net(x)
             loss = stage_loss(heatmaps, pafs, hm_gt, paf_gt, fg_weight=tc.fg_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if split is not None and di.world_size > 1:
+                for p in trained:
+                    if p.grad is not None:
+                        tdist.all_reduce(p.grad)
+                        p.grad /= di.world_size
             opt.step()
             sched.step()
             step += 1

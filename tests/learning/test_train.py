@@ -599,3 +599,83 @@ def test_backbone_weights_that_do_not_fit_exit_2_naming_file_and_keys(tiny, tmp_
     result = kppaf_train(dataset, ks_path, tmp_path / "run2", "--model.backbone-weights", str(vgg),
                          "--train.max-steps", "1")
     assert result.returncode == 2 and "vgg19.pth" in result.stderr and "backbone='vgg19'" in result.stderr
+
+
+def test_mixed_epochs_follow_the_weights_and_repeat_a_small_set():
+    """Issue 25 section 4: one epoch of a 1,000-frame synthetic set mixed 0.7 / 0.3 with 40 real frames draws
+    728 and 312 samples (of 1,040), every real frame 7 or 8 times; a function of (seed, epoch)."""
+    from kppaf_core.learning.train import EpochSampler, mix_counts, mixed_order
+
+    sizes, weights = (1000, 40), (0.7, 0.3)
+    assert mix_counts(sizes, weights).tolist() == [728, 312]
+    order = mixed_order(sizes, weights, seed=3, epoch=0)
+    assert len(order) == 1040
+    synth, real = order[order < 1000], order[order >= 1000]
+    assert len(synth) == 728 and len(set(synth.tolist())) == 728  # no synthetic frame twice
+    assert sorted(set(np.bincount(real - 1000, minlength=40).tolist())) == [7, 8]
+    assert np.array_equal(order, mixed_order(sizes, weights, seed=3, epoch=0))
+    assert not np.array_equal(order, mixed_order(sizes, weights, seed=3, epoch=1))
+    assert mix_counts((10, 0, 5), (1, 1, 0)).tolist() == [15, 0, 0]  # no frames, no share
+    with pytest.raises(ValueError, match="positive weight"):
+        mix_counts((10, 5), (0, 0))
+    # The sampler serves that order, batch by batch, from where a resumed run stands.
+    s = EpochSampler(1040, 8, seed=3, epoch=0, rank=0, world_size=1, start_batch=2, mix=(sizes, weights))
+    assert list(s) == order[16:1040].tolist()
+
+
+def test_two_datasets_train_together_from_the_command_line(tiny, tmp_path):
+    """--dataset A B --split S T --data.mix w v: one run on both, each dataset in its own split, the extra one
+    stored in the checkpoint's config; counts that do not match the datasets exit 2 naming the option."""
+    dataset, ks_path = tiny
+    run = tmp_path / "mixed"
+    result = kppaf_train(dataset, ks_path, run, "--dataset", str(dataset), str(dataset), "--split", "train", "test",
+                         "--data.mix", "0.25", "0.75", "--train.max-steps", "3", "--train.val-frames", "0")
+    assert result.returncode == 0, result.stdout + result.stderr
+    c = ckpt.load(run)
+    assert c.step == 3 and c.config.train_split == "train" and c.config.data.mix == (0.25, 0.75)
+    (extra,) = c.config.extra_datasets
+    assert extra.dataset == str(dataset) and extra.split == "test" and extra.layout == "bop"
+    bad = kppaf_train(dataset, ks_path, tmp_path / "bad", "--dataset", str(dataset), str(dataset),
+                      "--data.mix", "1", "--train.max-steps", "1")
+    assert bad.returncode == 2 and "--data.mix 1: give one weight per --dataset (2)" in bad.stderr, bad.stderr
+    bad = kppaf_train(dataset, ks_path, tmp_path / "bad", "--dataset", str(dataset), str(dataset),
+                      "--split", "train", "--train.max-steps", "1")
+    assert bad.returncode == 2 and "give one split per --dataset (2)" in bad.stderr, bad.stderr
+    assert not (tmp_path / "bad").exists()
+
+
+def test_frozen_layers_keep_their_weights_and_the_feature_cache_trains_as_the_frozen_network(tiny, tmp_path):
+    """Issue 25 section 3: with train.freeze the frozen layers end the run as they started (weights and
+    batch-norm statistics) while the stages learn; training on cached features is training the frozen network
+    (the same first losses, to float16's precision); a cache over its memory limit is refused."""
+    import torch
+
+    from kppaf_core.learning.train import train
+    from kppaf_core.objects import keypoint_set as kps
+
+    dataset, ks_path = tiny
+    sets = [kps.load(ks_path)]
+    losses, states = {}, {}
+    for name, opts in (("frozen", dict(freeze="backbone")), ("cached", dict(freeze="backbone", feature_cache=1))):
+        cfg = run_config(dataset, max_steps=1, epochs=1, val_frames=0, **opts)
+        train(cfg, sets, tmp_path / name)
+        losses[name] = [json.loads(line)["loss"] for line in (tmp_path / name / "log.jsonl").read_text().splitlines()]
+        states[name] = ckpt.load(tmp_path / name).state["model"]
+    start = ckpt.load(tmp_path / "frozen")  # the same seed gives the same initial network
+    from kppaf_core.learning.model import OpenPoseNet
+
+    torch.manual_seed(0)
+    init = OpenPoseNet(TINY_MODEL).state_dict()
+    for name, state in states.items():
+        backbone = [k for k in state if k.startswith("backbone.")]
+        assert backbone and all(torch.equal(state[k], init[k]) for k in backbone), name
+        assert any(not torch.equal(state[k], init[k]) for k in state if k.startswith("stages.")), name
+    assert losses["cached"][0] == pytest.approx(losses["frozen"][0], rel=1e-3)
+    assert start.config.train.freeze == "backbone"
+    big = run_config(dataset, max_steps=1, val_frames=0, freeze="backbone", feature_cache=64, feature_cache_mb=1)
+    with pytest.raises(ValueError, match=r"train.feature_cache 64: .* more than train.feature_cache_mb 1"):
+        train(big, sets, tmp_path / "big")
+    with pytest.raises(ValueError, match="only the efficientnet-lite0 backbone"):
+        train(run_config(dataset, max_steps=1, val_frames=0, freeze="pretrained"), sets, tmp_path / "p")
+    with pytest.raises(ValueError, match="train.feature_cache 2: the cache holds frozen layers"):
+        TrainConfig(feature_cache=2)
