@@ -851,7 +851,10 @@ def eval_(
                                              progress="heatmaps-only decoder", min_visib=min_visib,
                                              batch_size=batch_size).table()
     out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
-    paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
+    from kppaf_core.inference.backend import run_info
+
+    paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names,
+                         run=run_info(predictor.backend))
     print(format_table(tables, names))
     ms = [t["total"] for t in result.timings_ms]
     print(f"{len(frames)} frames, median {sorted(ms)[len(ms) // 2]:.1f} ms per image")

@@ -430,8 +430,9 @@ def curves_png(result: EvalResult, path: Path, names: dict[int, str] | None = No
 
 
 def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, dataset_name: str, split: str,
-                 names: dict[int, str] | None = None) -> dict[str, Path]:
-    """Write ``results.md``, ``results.json``, the BOP CSV and ``curves.png`` into ``out_dir``."""
+                 names: dict[int, str] | None = None, run: dict | None = None) -> dict[str, Path]:
+    """Write ``results.md``, ``results.json``, the BOP CSV and ``curves.png`` into ``out_dir``; ``run``: what
+    ran the network (``backend.run_info``), kept in the JSON."""
     from kppaf_core.data.bop import results_csv_name, write_results_csv
     from kppaf_core.atomic import atomic_write_text
 
@@ -457,7 +458,7 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
     # What each table column means, from the registry, so that the file explains itself.
     described = [{"name": m.name, "column": m.column, "unit": m.unit, "kind": m.kind, "in_ar": m.in_ar,
                   "description": m.description, "threshold": m.threshold_text} for m in METRICS]
-    doc = finite({"dataset": dataset_name, "split": split, "metrics": described, "tables": tables,
+    doc = finite({"dataset": dataset_name, "split": split, "run": run, "metrics": described, "tables": tables,
                   "instances": [asdict(s) for s in result.scores]})
     atomic_write_text(paths["json"], json.dumps(doc, indent=2) + "\n")
     write_results_csv(paths["csv"], result.estimates)

@@ -28,6 +28,16 @@ def to_input(images_rgb: np.ndarray) -> np.ndarray:
     return images_rgb.transpose(0, 3, 1, 2).astype(np.float32) / np.float32(255)  # (B, 3, H, W)
 
 
+def run_info(backend) -> dict:
+    """What ran a network, for a results file: ``{"backend": "torch" | "onnxruntime"..., "device", "threads"}``
+    (torch's intra-op threads, or ONNX Runtime's): figures are compared between runs of the same
+    settings."""
+    import torch
+
+    threads = getattr(backend, "threads", None) or torch.get_num_threads()
+    return {"backend": backend.kind, "device": str(getattr(backend, "device", "cpu")), "threads": int(threads)}
+
+
 class TorchNetwork:
     """A torch ``OpenPoseNet`` on ``device``."""
 

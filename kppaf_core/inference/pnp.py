@@ -147,6 +147,7 @@ def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: 
             # find that same full set and refit it with SQPnP, so its ~0.1 ms are saved.
             ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
             everyone = ok and np.count_nonzero(_reproj_err(obj, img, K, rvec, tvec) <= thr) == n
+        candidates = [(rvec, tvec)] if everyone else []
         if not everyone:
             ok, rvec, tvec, inl = cv2.solvePnPRansac(
                 obj, img, K, None, iterationsCount=cfg.iterations, reprojectionError=thr,
@@ -154,13 +155,23 @@ def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: 
             if not ok or inl is None or len(inl) < 3:
                 return None
             inl = inl.ravel()
+            candidates.append((rvec, tvec))
             if cfg.method == "sqpnp":
                 ok, rvec, tvec = cv2.solvePnP(obj[inl], img[inl], K, None, flags=cv2.SOLVEPNP_SQPNP)
-                if not ok:
-                    return None
+                if ok:
+                    candidates.append((rvec, tvec))
+        o, i = (obj, img) if inl is None else (obj[inl], img[inl])
+        candidates += _planar_starts(o, i, K)
         if cfg.refine:
-            o, i = (obj, img) if inl is None else (obj[inl], img[inl])
-            rvec, tvec = cv2.solvePnPRefineLM(o, i, K, None, rvec, tvec)
+            candidates = [cv2.solvePnPRefineLM(o, i, K, None, r.copy(), t.copy()) for r, t in candidates]
+        if len(candidates) > 1:  # the lowest sum of squared reprojection errors, what LM minimises
+            sse = []
+            for r, t in candidates:
+                e = _reproj_err(o, i, K, r, t)
+                sse.append(float(np.add.reduce(e * e)))
+            rvec, tvec = candidates[int(np.argmin(sse))]
+        else:
+            rvec, tvec = candidates[0]
         R = cv2.Rodrigues(rvec)[0]
     except cv2.error:
         return None
@@ -175,6 +186,33 @@ def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: 
     inliers = np.zeros(num_points, dtype=bool)
     inliers[idx[good]] = True
     return PnPResult(R, t, inliers, float(np.add.reduce(err[good]) / n_good), n_good)  # the mean, as .mean()
+
+
+# Points this flat (smallest over largest singular value of the centred points) have two poses that explain
+# them almost equally well, the mirror images of planar PnP's ambiguity.
+_NEAR_PLANAR = 0.15
+
+
+def _planar_starts(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Both poses of near-planar points, from IPPE on the points flattened onto their plane: starts for the
+    refinement, so that the better of the two minima is found whatever the other solvers return. The few
+    inliers of a partly seen object (4 of 8 keypoints, on one face) are often this flat, and SQPnP then
+    returns one minimum or the other for keypoints that differ only in their last bits (torch on one or two
+    threads): the pose depended on the thread count. Empty for other point sets, or when IPPE fails."""
+    import cv2
+
+    if len(obj) < 4:
+        return []
+    c = obj.mean(axis=0)
+    _, sv, vt = np.linalg.svd(obj - c)
+    if not sv[2] <= _NEAR_PLANAR * sv[0]:
+        return []
+    flat = c + (obj - c) @ vt[:2].T @ vt[:2]  # (n, 3) on the plane
+    try:
+        n, rs, ts, _ = cv2.solvePnPGeneric(flat, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return []
+    return [(np.asarray(r, np.float64), np.asarray(t, np.float64)) for r, t in zip(rs[:n], ts[:n])]
 
 
 def warm_up() -> None:

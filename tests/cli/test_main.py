@@ -476,6 +476,30 @@ def test_the_shipped_synthetic_model_is_scored_on_the_real_frames(tmp_path):
         assert table[key]["ADD"] == pytest.approx(M.auc_posecnn(np.array(add), M.ADD_AUC_MAX_MM)), key
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not REAL_YCBV.is_dir(), reason=f"{REAL_YCBV} is absent")
+def test_eval_gives_the_same_table_on_one_and_on_two_torch_threads(tmp_path):
+    """Issue 27 item 1: the 60 real frames scored with torch on 1 and on 2 threads (the maps differ in their
+    last bits) give one table, and each results.json says what ran the network. Four of the potted meat
+    can's poses in video 0002 differed before (13 mm in depth)."""
+    docs = {}
+    for threads in (1, 2):
+        result = subprocess.run(
+            [sys.executable, "-m", "kppaf_core.cli", "eval", "--dataset", str(REAL_YCBV), "--checkpoint", str(YCBV_MODEL),
+             "--no-vsd", "--out", str(tmp_path / f"t{threads}")], capture_output=True, text=True, timeout=900,
+            env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+        assert result.returncode == 0, result.stderr
+        docs[threads] = json.loads((tmp_path / f"t{threads}" / "results.json").read_text())
+        assert docs[threads]["run"] == {"backend": "torch", "device": "cpu", "threads": threads}
+    # The tables as printed (results.md), to the last digit shown; underneath, the errors differ by far less.
+    assert (tmp_path / "t1" / "results.md").read_text() == (tmp_path / "t2" / "results.md").read_text()
+    for a, b in zip(docs[1]["instances"], docs[2]["instances"]):
+        assert (a["scene_id"], a["im_id"], a["obj_id"], a["matched"]) == (b["scene_id"], b["im_id"], b["obj_id"],
+                                                                          b["matched"])
+        if a["adds_mm"] is not None:
+            assert abs(a["adds_mm"] - b["adds_mm"]) < 0.1, a
+
+
 DEMO_BOX = REPO / "keypoint_sets" / "demo_models" / "box.pt"
 
 

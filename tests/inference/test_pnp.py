@@ -162,3 +162,41 @@ def test_warm_up_runs_each_opencv_path_and_leaves_results_alone():
     warm_up()
     after = solve_pnp(uv, pts, K)
     np.testing.assert_array_equal(before.T_cam_obj, after.T_cam_obj)
+
+
+# Issue 27 item 1: a real frame's potted meat can (video 0002, frame 13, the shipped ycbv4 model), its eight
+# keypoints as torch on one thread put them (UV) and on two (UV2): at most 7e-6 px apart, and the pose
+# moved 13 mm in depth: RANSAC keeps four nearly coplanar keypoints, and SQPnP returned one of their two
+# poses or the other.
+_CAN_UV = [[375.5067942784887, 292.55021391657925], [487.73445415319406, 274.83221339284], [375.0319660242981,
+           292.13359954969445], [487.7979380113466, 275.77631659542755], [432.6820091097135, 284.1418264321189],
+           [433.13382978208614, 284.57419593508183], [487.91801738610224, 274.3743918593706], [378.4696745151474,
+           293.67120028327054]]
+_CAN_UV2 = [[375.5067924367571, 292.55021179043035], [487.7344532450738, 274.8322133677328], [375.0319642454356,
+            292.1335986501194], [487.79793708683815, 275.77631020801465], [432.68201252360495, 284.1418249566972],
+            [433.1338302216114, 284.57420091560044], [487.9180153785066, 274.3743943905237], [378.469671974046,
+            293.67119374493893]]
+_CAN_XYZ = [[-52.769858, 11.299603, 33.311792], [44.927655, -9.980042, -47.13441], [-43.842575, -21.242105, -49.445655],
+            [35.612077, 27.620093, 33.033522], [0.366307, -25.547749, 4.592189], [-4.9803, 24.505579, -32.207789],
+            [42.678345, -22.621393, 32.299604], [-49.040762, 13.122321, -15.547879]]
+_YCBV_K = [[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]]
+
+
+def test_last_bit_changes_of_the_keypoints_do_not_change_the_pose():
+    uv, xyz, K = np.array(_CAN_UV), np.array(_CAN_XYZ), np.array(_YCBV_K)
+    a = solve_pnp(uv, xyz, K)
+    b = solve_pnp(np.array(_CAN_UV2), xyz, K)
+    assert a.inliers.tolist() == b.inliers.tolist() and a.num_inliers == 4
+    assert np.abs(a.t_cam_obj_mm - b.t_cam_obj_mm).max() < 0.01
+    assert np.abs(a.R_cam_obj - b.R_cam_obj).max() < 1e-5
+    # And it is the better of the two poses of those four keypoints: the lower squared reprojection error.
+    import cv2
+
+    inl = a.inliers
+    for p in (uv, np.array(_CAN_UV2)):
+        for flags in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
+            ok, r, t = cv2.solvePnP(xyz[inl], p[inl], K, None, flags=flags)
+            r, t = cv2.solvePnPRefineLM(xyz[inl], p[inl], K, None, r, t)
+            proj = cv2.projectPoints(xyz[inl], r, t, K, None)[0].reshape(-1, 2)
+            mine = cv2.projectPoints(xyz[inl], cv2.Rodrigues(a.R_cam_obj)[0], a.t_cam_obj_mm, K, None)[0].reshape(-1, 2)
+            assert ((mine - p[inl]) ** 2).sum() <= ((proj - p[inl]) ** 2).sum() + 1e-6
