@@ -273,6 +273,18 @@ class DecodeConfig:
     """Input scales the network runs at, relative to data.input_hw. The maps of every scale are
     resampled onto the grid of data.input_hw and averaged before decoding (OpenPose's multi-scale
     search); each scale costs one network pass."""
+    zoom_px: float = _num(0.0, 0.0, 4096.0)
+    """A second, zoom-in pass (0: off): each instance of the first pass is cut out of the image around its
+    keypoints, scaled so that it spans this many network-input pixels (at most zoom_max times the first
+    pass's scale), the network run again on the crops (one batch a frame) and the instance's keypoints and
+    pose taken from its crop when they give a pose there."""
+    zoom_max: float = _num(4.0, 1.0, 16.0)
+    """The zoom-in pass magnifies at most this many times the first pass's scale."""
+    keypoint_shift_px: tuple[float, ...] = _num((), -64.0, 64.0)
+    """Per keypoint (every object's, in channel order), how far each decoded keypoint is moved away from its
+    instance's centre, in network-input pixels, before PnP: the inward pull of a network's heatmaps on
+    keypoints at the object's outline, measured on synthetic validation frames (kppaf slim --calibrate).
+    Empty: keypoints as the heatmaps put them."""
 
     def __post_init__(self) -> None:
         _check_choice(self, "decode", "mode", DECODE_MODES)
@@ -552,6 +564,10 @@ class TrainConfig:
     frame and train on them (epoch e sees copy e mod N); 0 runs the frozen layers at every step."""
     feature_cache_mb: int = _num(4096, 1, None, integer=True)
     """Largest memory the feature cache may take (MiB); a run whose cache would be larger is refused."""
+    feature_cache_file: str | None = None
+    """Keep the feature cache in this file (.npz): a run whose frames, augmentation and frozen weights are
+    the file's loads it instead of computing it (runs that differ in the labels, the stages or the schedule
+    share one); otherwise it is computed and written there."""
 
     def __post_init__(self) -> None:
         _check_fields(self, "train")

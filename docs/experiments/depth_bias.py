@@ -37,6 +37,7 @@ VARIANTS = {
     "x1.5": (1.5, None),
     "x2": (2.0, None),
     "x2-resampled": (2.0, "resample"),
+    "shifted": (1.0, "shift"),  # base with --shift's keypoint_shift_px
 }
 
 
@@ -53,7 +54,8 @@ def _dark(heatmaps: np.ndarray, sigma_cells: float) -> np.ndarray:
     return out
 
 
-def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max_frames: int | None) -> dict:
+def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max_frames: int | None,
+        shift: tuple[float, ...] = ()) -> dict:
     dataset = open_dataset(dataset_root)
     pred = Predictor.load(checkpoint)
     objs = pred.objects
@@ -70,6 +72,8 @@ def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max
         for v in variants:
             scale, change = VARIANTS[v]
             cfg = base_cfg
+            if change == "shift":
+                cfg = DecodeConfig(**{**base_cfg.__dict__, "keypoint_shift_px": shift})
             if change == "norefine":
                 cfg = DecodeConfig(**{**base_cfg.__dict__, "peaks": PeakConfig(
                     **{**base_cfg.peaks.__dict__, "refine": False})})
@@ -137,8 +141,10 @@ def main() -> None:
                                                       "x2-resampled"], choices=list(VARIANTS))
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--shift", default=None, help="a .npy of keypoint_shift_px for the 'shifted' variant")
     a = ap.parse_args()
-    out = run(a.dataset, a.checkpoint, a.split, a.variants, a.max_frames)
+    shift = tuple(np.load(a.shift).tolist()) if a.shift else ()
+    out = run(a.dataset, a.checkpoint, a.split, a.variants, a.max_frames, shift)
     print("| variant | object | keypoint scale ratio | depth ratio | matched / posed | mean 2D err px |")
     print("|---|---|---:|---:|---:|---:|")
     for v, per in out.items():

@@ -111,6 +111,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "scoring": _lazy("kppaf_core.cli.bench_web", "bench_inspect_scoring"),
     "pnp": _lazy("kppaf_core.cli.bench_pnp", "bench_pnp_first_call"),
     "train": _lazy("kppaf_core.cli.bench_train", "bench_train"),
+    "train_frozen": _lazy("kppaf_core.cli.bench_train", "bench_train_frozen"),
     "predict": _lazy("kppaf_core.cli.bench_predict", "bench_predict"),
     "predict1": _lazy("kppaf_core.cli.bench_predict", "bench_predict_one_scale"),
     "scale": _lazy("kppaf_core.cli.bench_scale", "bench_scale"),

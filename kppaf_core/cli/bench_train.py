@@ -10,6 +10,9 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
+
+import numpy as np
 
 from kppaf_core.cli.bench import BenchEntry
 
@@ -36,3 +39,94 @@ def bench_train(quick: bool = False) -> BenchEntry:
     base = _ms_per_image(os.cpu_count() or 1, steps)
     return BenchEntry("train_ms_per_image_1_thread", value, "ms", None, f"train_ms_per_image_{os.cpu_count()}_threads",
                       base, base / value)
+
+
+def _settings_ms_per_image(quick: bool) -> dict[str, dict[str, float]]:
+    """ms per training image of each training setting on one thread, data included: the default (the whole
+    network trained, each sample loaded, augmented and labelled), ``freeze backbone`` (the same data, the
+    backbone run without gradients) and ``freeze backbone`` on a feature cache (labels drawn from cached
+    keypoints, the stages trained on cached features). Frames: the demo box rendered at 640x480."""
+    import tempfile
+
+    import torch
+
+    from kppaf_core.cli.bench_gpu import _median_ms
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.config import DataConfig, ModelConfig
+    from kppaf_core.data.layout import open_dataset
+    from kppaf_core.data.synth import synthesize
+    from kppaf_core.learning.dataset import PoseDataset, training_frames
+    from kppaf_core.learning.model import OpenPoseNet, frozen_split
+    from kppaf_core.learning.train import object_specs, stage_loss
+    from kppaf_core.objects import keypoint_set as kps
+
+    batch, steps = (2, 2) if quick else (8, 4)
+    box = demo_model_path("box").parents[1] / "box.json"
+    with tempfile.TemporaryDirectory() as tmp:
+        synthesize([box], Path(tmp) / "frames", frames=batch * 2, seed=11)
+        ds = open_dataset(Path(tmp) / "frames")
+        frames = training_frames(ds, "train", (1,))
+        data = PoseDataset(frames, object_specs([kps.load(box)], [1]), data=DataConfig(), train=True)
+        n = len(data)
+        net = OpenPoseNet(ModelConfig.lite0(pretrained=False)).train()
+        split = frozen_split(net, "backbone")
+        opt = torch.optim.AdamW(net.parameters(), lr=1e-5)
+
+        def labelled(i):
+            return data[i % n]
+
+        def step(items, forward):
+            x = torch.from_numpy(np.stack([it["image"] for it in items]))
+            hm_gt = torch.from_numpy(np.stack([it["heatmaps"] for it in items]))
+            paf_gt = torch.from_numpy(np.stack([it["pafs"] for it in items]))
+            h, p = forward(x)
+            loss = stage_loss(h, p, hm_gt, paf_gt, fg_weight=10.0)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        def frozen_forward(x):
+            with torch.no_grad():
+                f = split.trunk(x)
+            return split.rest(f)
+
+        parts = [data.sample(i) for i in range(batch)]
+        with torch.no_grad():
+            feats = split.trunk(torch.from_numpy(np.stack([img for img, _ in parts])))
+
+        def cached():
+            labels = [data.render(pc) for _, pc in parts]
+            h, p = split.rest(feats.half().float())
+            loss = stage_loss(h, p, torch.from_numpy(np.stack([a for a, _ in labels])),
+                              torch.from_numpy(np.stack([b for _, b in labels])), fg_weight=10.0)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        data_ms = _median_ms(lambda: [labelled(i) for i in range(batch)], "cpu", steps) / batch
+        items = [labelled(i) for i in range(batch)]
+        out = {"default": {"network": _median_ms(lambda: step(items, net), "cpu", steps) / batch, "data": data_ms}}
+        for m in split.frozen:
+            m.eval()
+        out["frozen"] = {"network": _median_ms(lambda: step(items, frozen_forward), "cpu", steps) / batch,
+                         "data": data_ms}
+        out["cached"] = {"network": _median_ms(cached, "cpu", steps) / batch, "data": 0.0}
+    return out
+
+
+def bench_train_frozen(quick: bool = False) -> BenchEntry:
+    """Issue 25's learning per CPU-second: ms per training image, data included, of the stages trained on a
+    feature cache of the frozen backbone (value) against today's default, the whole network trained
+    (baseline); the note has the frozen backbone without the cache. Target: 3x."""
+    import torch
+
+    from kppaf_core.cli.bench import torch_threads
+
+    with torch_threads(1):
+        ms = _settings_ms_per_image(quick)
+    total = {k: v["network"] + v["data"] for k, v in ms.items()}
+    note = "; ".join(f"{k}: {total[k]:.0f} ms/image (network {v['network']:.0f}, data {v['data']:.0f})"
+                     for k, v in ms.items())
+    note += f"; frozen backbone without the cache {total['default'] / total['frozen']:.1f}x (torch {torch.__version__})"
+    return BenchEntry("train_ms_per_image_feature_cache", total["cached"], "ms", None, "train_ms_per_image_default",
+                      total["default"], total["default"] / total["cached"], note=note, min_ratio=3.0)

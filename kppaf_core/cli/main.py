@@ -587,6 +587,9 @@ class DecodeOptions:
     min_fraction: _knob("min_fraction", "The fraction of PAF samples that must support an edge") = None
     min_keypoints: _knob("min_keypoints", "Instances with fewer keypoints are dropped", int) = None
     ransac_threshold_px: _knob("ransac_threshold_px", "The PnP-RANSAC inlier threshold in pixels") = None
+    zoom_px: Annotated[float | None, _shown(_STORED)] = None
+    """A second, zoom-in pass: each instance re-predicted on a crop in which it spans this many network-input
+    pixels (0: one pass only)."""
 
     def apply(self, cfg: DecodeConfig) -> DecodeConfig:
         """``cfg`` with the options given replaced.
@@ -603,6 +606,11 @@ class DecodeOptions:
         changes = {k: v for k, v in (("mode", self.mode), ("keep", self.keep)) if v is not None}
         if self.scales is not None:
             changes["scales"] = tuple(self.scales)
+        if self.zoom_px is not None:
+            from kppaf_core.config import field_range
+
+            field_range(DecodeConfig, "zoom_px").check(self.zoom_px, "--zoom-px")
+            changes["zoom_px"] = float(self.zoom_px)
         cfg = dataclasses.replace(cfg, **changes) if changes else cfg
         return with_knobs(cfg, **knobs)
 

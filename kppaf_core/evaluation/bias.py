@@ -48,3 +48,140 @@ def depth_ratio(t_est_mm: np.ndarray, t_gt_mm: np.ndarray) -> float:
     if not n > 0:
         raise ValueError(f"t_gt_mm should be away from the camera centre, got {t_gt_mm.tolist()}")
     return float(np.linalg.norm(t_est_mm) / n)
+
+
+def radial_bias(predictor, frames, *, max_error_px: float = 24.0, min_visib: float = 0.5,
+                min_samples: int = 5, batch_size: int = 4, per_object: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """How far, on these frames, the decoded keypoints lie inside the true ones along the line from their
+    instance's centre, in network-input pixels: the calibration ``DecodeConfig.keypoint_shift_px`` stores.
+
+    Each ground-truth instance at least ``min_visib`` visible is matched to the predicted instance of its
+    class whose keypoints are nearest; for each keypoint within ``max_error_px`` (input pixels) of its true
+    projection (of the canonical pose for a symmetric set), the error's component along the unit vector from
+    the instance's centre (the mean of its keypoints) to the keypoint. The predictor decodes without a
+    shift and without the zoom pass.
+
+    Returns:
+        ``(sum K,)`` the median of those components, of each object's keypoints together (``per_object``:
+        a few hundred samples; a keypoint's own median rests on a few dozen) or of each keypoint alone, 0
+        where fewer than ``min_samples``; and ``(sum K,)`` how many each median is over.
+    """
+    import dataclasses
+
+    from kppaf_core.geometry import apply_affine
+    from kppaf_core.inference.predict import decode
+    from kppaf_core.learning.dataset import channel_slices, frame_keypoints
+
+    objects = predictor.objects
+    cfg = dataclasses.replace(predictor.decode_cfg, keypoint_shift_px=(), zoom_px=0.0)
+    slices = channel_slices(objects)
+    samples: list[list[float]] = [[] for _ in range(sum(o.num_keypoints for o in objects))]
+    frames = list(frames)
+    for b in range(0, len(frames), batch_size):
+        batch = frames[b : b + batch_size]
+        for frame, (hm, pf, A, _) in zip(batch, predictor.networks([f.load_rgb() for f in batch])):
+            found, _ = decode(hm, pf, objects, frame.K, A_in_img=A, input_hw=predictor.input_hw, cfg=cfg)
+            for spec, (hs, _) in zip(objects, slices):
+                uv_true, _, gt_ids = frame_keypoints(frame, spec)
+                mine = [apply_affine(A, i.uv_px) for i in found if i.obj_id == spec.obj_id]
+                for n, gid in enumerate(gt_ids):
+                    inst = frame.instance(gid)
+                    if inst.visib_fract is not None and inst.visib_fract < min_visib:
+                        continue
+                    t = apply_affine(A, uv_true[n])  # (K, 2) input pixels
+                    best, best_d = None, np.inf
+                    for uv in mine:
+                        ok = np.isfinite(uv).all(axis=1)
+                        if ok.sum() >= 2:
+                            d = float(np.linalg.norm(uv[ok] - t[ok], axis=1).mean())
+                            if d < best_d:
+                                best, best_d = uv, d
+                    if best is None or best_d > max_error_px:
+                        continue
+                    ok = np.isfinite(best).all(axis=1)
+                    c = best[ok].mean(axis=0)
+                    for k in np.flatnonzero(ok):
+                        r = best[k] - c
+                        e = t[k] - best[k]
+                        if np.linalg.norm(r) > 0 and np.linalg.norm(e) <= max_error_px:
+                            samples[hs.start + k].append(float(e @ r / np.linalg.norm(r)))
+    if per_object:
+        for hs, _ in slices:
+            pooled = [x for k in range(hs.start, hs.stop) for x in samples[k]]
+            for k in range(hs.start, hs.stop):
+                samples[k] = pooled
+    counts = np.array([len(s) for s in samples])
+    shift = np.array([float(np.median(s)) if len(s) >= min_samples else 0.0 for s in samples])
+    return shift, counts
+
+
+def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1, 0, 1, 2, 3, 4, 5, 6),
+                     min_visib: float = 0.5, batch_size: int = 4) -> tuple[np.ndarray, dict[int, dict]]:
+    """Per object, the outward shift of its decoded keypoints (network-input pixels, one for all its keypoints)
+    that makes its median depth ratio on these frames 1: the calibration ``DecodeConfig.keypoint_shift_px``
+    stores, chosen on synthetic validation frames (never on the frames a result is reported on).
+
+    The network runs once per frame; the decoder and PnP run again for each shift of ``grid_px``. Each
+    ground-truth instance at least ``min_visib`` visible is matched to the posed instance of its class whose
+    keypoints are nearest (within the object's projected size), and its depth ratio taken; between the two
+    grid values whose medians bracket 1 the shift is interpolated linearly (the nearest grid value otherwise).
+
+    Returns:
+        ``(sum K,)`` the shifts (each object's repeated over its keypoints) and, per obj_id, the grid's median
+        depth ratios, the number of instances and the shift chosen.
+    """
+    import dataclasses
+
+    from kppaf_core.geometry import project
+    from kppaf_core.inference.predict import decode
+    from kppaf_core.learning.dataset import channel_slices, frame_keypoints
+
+    objects = predictor.objects
+    n_kp = sum(o.num_keypoints for o in objects)
+    base = dataclasses.replace(predictor.decode_cfg, zoom_px=0.0)
+    ratios = {o.obj_id: [[] for _ in grid_px] for o in objects}
+    frames = list(frames)
+    for b in range(0, len(frames), batch_size):
+        batch = frames[b : b + batch_size]
+        for frame, (hm, pf, A, _) in zip(batch, predictor.networks([f.load_rgb() for f in batch])):
+            truth = {}
+            for spec in objects:
+                uv_true, _, gt_ids = frame_keypoints(frame, spec)
+                for n, gid in enumerate(gt_ids):
+                    inst = frame.instance(gid)
+                    if inst.visib_fract is None or inst.visib_fract >= min_visib:
+                        c, _ = project(spec.xyz_mm.mean(0, keepdims=True), inst.R_cam_obj, inst.t_cam_obj_mm, frame.K)
+                        size = float(np.linalg.norm(uv_true[n] - c, axis=1).mean())
+                        truth.setdefault(spec.obj_id, []).append((uv_true[n], inst.t_cam_obj_mm, size))
+            if not truth:
+                continue
+            for g, shift in enumerate(grid_px):
+                cfg = dataclasses.replace(base, keypoint_shift_px=(float(shift),) * n_kp)
+                found, _ = decode(hm, pf, objects, frame.K, A_in_img=A, input_hw=predictor.input_hw, cfg=cfg)
+                for oid, gts in truth.items():
+                    posed = [i for i in found if i.obj_id == oid and i.has_pose]
+                    for uv_t, t_gt, size in gts:
+                        best, best_d = None, np.inf
+                        for i in posed:
+                            ok = np.isfinite(i.uv_px).all(axis=1)
+                            d = float(np.linalg.norm(i.uv_px[ok] - uv_t[ok], axis=1).mean()) if ok.any() else np.inf
+                            if d < best_d:
+                                best, best_d = i, d
+                        if best is not None and best_d <= size:
+                            ratios[oid][g].append(depth_ratio(best.t_cam_obj_mm, t_gt))
+    shifts = np.zeros(n_kp)
+    report: dict[int, dict] = {}
+    for spec, (hs, _) in zip(objects, channel_slices(objects)):
+        med = [float(np.median(r)) if r else float("nan") for r in ratios[spec.obj_id]]
+        chosen = 0.0
+        pts = [(s, m) for s, m in zip(grid_px, med) if np.isfinite(m)]
+        if pts:
+            chosen = float(min(pts, key=lambda p: abs(p[1] - 1))[0])
+            for (s0, m0), (s1, m1) in zip(pts, pts[1:]):
+                if (m0 - 1) * (m1 - 1) <= 0 and m0 != m1:
+                    chosen = float(s0 + (1 - m0) * (s1 - s0) / (m1 - m0))
+                    break
+        shifts[hs] = chosen
+        report[spec.obj_id] = {"grid_px": list(grid_px), "median_depth_ratio": med,
+                               "instances": [len(r) for r in ratios[spec.obj_id]], "shift_px": chosen}
+    return shifts, report

@@ -6,6 +6,7 @@ output (the inspection page's decode debugger) can re-run it with other settings
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,15 +102,47 @@ def decode(
         raise ValueError(f"maps should have {n_kp + 1} heatmap and {n_paf} PAF channels for these objects, "
                          f"got {heatmaps.shape[0]} and {pafs.shape[0]}")
     A_img_in = invert(A_in_img)
+    shifts = _keypoint_shifts(cfg, objects)
     t0 = time.perf_counter()
     grouped = _group_objects(heatmaps[:n_kp], pafs, objects, input_hw, cfg, peaks)
     t1 = time.perf_counter()
     out: list[PredictedInstance] = []
-    for obj, insts in zip(objects, grouped):
+    for obj, insts, shift in zip(objects, grouped, shifts):
         if insts:
+            if shift is not None:
+                insts = [Instance(shift_from_centre(i.uv_px, shift), i.peak_score, i.peak_index, i.score,
+                                  i.num_keypoints) for i in insts]
             out.extend(_posed(obj, insts, K, A_img_in, cfg))
     t2 = time.perf_counter()
     return out, {"peaks_grouping": (t1 - t0) * 1e3, "pnp": (t2 - t1) * 1e3}
+
+
+def _keypoint_shifts(cfg: DecodeConfig, objects: Sequence[ObjectSpec]) -> list[np.ndarray | None]:
+    """Each object's ``(K,)`` slice of ``cfg.keypoint_shift_px`` (None where there is none)."""
+    if not cfg.keypoint_shift_px:
+        return [None] * len(objects)
+    n_kp = sum(o.num_keypoints for o in objects)
+    if len(cfg.keypoint_shift_px) != n_kp:
+        raise ValueError(f"decode.keypoint_shift_px has {len(cfg.keypoint_shift_px)} values; these objects have "
+                         f"{n_kp} keypoints")
+    shift = np.asarray(cfg.keypoint_shift_px, np.float64)
+    return [shift[hs] for hs, _ in channel_slices(objects)]
+
+
+def shift_from_centre(uv_px: np.ndarray, shift_px: np.ndarray) -> np.ndarray:
+    """``(K, 2)`` keypoints (NaN where missing) each moved ``shift_px[k]`` pixels away from their mean (the
+    instance's centre in the image; towards it where negative).
+
+    >>> shift_from_centre(np.array([[0.0, 0], [10, 0], [np.nan, np.nan]]), np.array([1.0, 2.0, 5.0])).tolist()
+    [[-1.0, 0.0], [12.0, 0.0], [nan, nan]]
+    """
+    ok = np.isfinite(uv_px).all(axis=1)
+    if ok.sum() < 2:
+        return uv_px
+    d = uv_px - uv_px[ok].mean(axis=0)  # (K, 2)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    unit = np.divide(d, n, out=np.zeros_like(d), where=n > 0)
+    return uv_px + unit * np.asarray(shift_px, np.float64)[:, None]
 
 
 def peak_candidates(heatmaps: np.ndarray, objects: Sequence[ObjectSpec], cfg: DecodeConfig) -> list[Peaks]:
@@ -179,6 +212,12 @@ def _posed(obj: ObjectSpec, insts: list[Instance], K: np.ndarray, A_img_in: np.n
                 out.append(PredictedInstance(obj.obj_id, inst.uv_px, inst.peak_score, float(inst.score),
                                              None, None, np.zeros(obj.num_keypoints, bool), float("nan")))
     return out
+
+
+def _keypoint_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance between two instances' keypoints ``(K, 2)`` where both have them (inf: none shared)."""
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    return float(np.linalg.norm(a[ok] - b[ok], axis=1).mean()) if ok.any() else float("inf")
 
 
 def scaled_hw(input_hw: tuple[int, int], scale: float, stride: int) -> tuple[int, int]:
@@ -355,10 +394,65 @@ class Predictor:
             if K.shape != (3, 3):
                 raise ValueError(f"K should be (3, 3), got {K.shape}")
         preds = []
-        for (hm, pf, A, timings), K in zip(self.networks(images_rgb), Ks):
+        for (hm, pf, A, timings), K, image in zip(self.networks(images_rgb), Ks, images_rgb):
             instances, t_dec = decode(hm, pf, self.objects, K, A_in_img=A, input_hw=self.input_hw,
                                       cfg=self.decode_cfg)
             timings.update(t_dec)
+            if self.decode_cfg.zoom_px > 0:
+                t0 = time.perf_counter()
+                instances = self.zoom_in(image, K, A, instances)
+                timings["zoom"] = (time.perf_counter() - t0) * 1e3
             timings["total"] = sum(timings.values())
             preds.append(Prediction(instances, timings))
         return preds
+
+    def zoom_in(self, image_rgb: np.ndarray, K: np.ndarray, A_first: np.ndarray,
+                instances: Sequence[PredictedInstance]) -> list[PredictedInstance]:
+        """The second, zoom-in pass (``decode_cfg.zoom_px``): each instance with enough keypoints is cut out
+        around them (and around its posed keypoints' projections), scaled to ``zoom_px`` network-input pixels
+        across, and predicted again on that crop (all crops of the image in one network call); the crop's
+        instance of the same object nearest the first one replaces it when it has a pose. Keypoints stay in
+        the original image's pixels, so PnP keeps ``K``: the crop is only another image-to-input affine."""
+        import cv2
+
+        from kppaf_core.geometry import project
+
+        cfg = self.decode_cfg
+        hi, wi = self.input_hw
+        s0 = float(A_first[0, 0])
+        by_id = {o.obj_id: (n, o) for n, o in enumerate(self.objects)}
+        jobs = []  # (instance index, A_crop)
+        for n, inst in enumerate(instances):
+            ok = np.isfinite(inst.uv_px).all(axis=1)
+            if ok.sum() < cfg.group.min_keypoints:
+                continue
+            pts = inst.uv_px[ok]
+            if inst.has_pose:
+                uv, z = project(by_id[inst.obj_id][1].xyz_mm, inst.R_cam_obj, inst.t_cam_obj_mm, K)
+                pts = np.concatenate([pts, uv[z > 0]])
+            lo, hi_ = pts.min(axis=0), pts.max(axis=0)
+            size = float(max(hi_ - lo))
+            s = min(cfg.zoom_px / max(size, 1.0), cfg.zoom_max * s0)
+            if s <= 1.05 * s0:  # already as large as the zoom would make it
+                continue
+            c = (lo + hi_) / 2
+            jobs.append((n, np.array([[s, 0, (wi - 1) / 2 - s * c[0]], [0, s, (hi - 1) / 2 - s * c[1]]])))
+        if not jobs:
+            return list(instances)
+        crops = [cv2.warpAffine(image_rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=(LETTERBOX_FILL,) * 3) for _, A in jobs]
+        heatmaps, pafs = self.backend(to_input(np.stack(crops)))  # (J, sum K + 1, Hm, Wm), (J, sum 2E, Hm, Wm)
+        single = dataclasses.replace(cfg, keep="all", keypoint_shift_px=())  # the shifts are first-pass pixels
+        out = list(instances)
+        slices = channel_slices(self.objects)
+        for j, (n, A) in enumerate(jobs):
+            first = instances[n]
+            o, spec = by_id[first.obj_id]
+            hs, ps = slices[o]
+            hm = np.concatenate([heatmaps[j, hs], heatmaps[j, -1:]])
+            found, _ = decode(hm, pafs[j, ps], [spec], K, A_in_img=A, input_hw=self.input_hw, cfg=single)
+            posed = [f for f in found if f.has_pose]
+            if not posed:
+                continue
+            out[n] = min(posed, key=lambda f: _keypoint_distance(f.uv_px, first.uv_px))
+        return out

@@ -262,6 +262,18 @@ def all_training_frames(ds, cfg: RunConfig) -> tuple[Sequence, list[int]]:
     return ConcatFrames(parts), [len(p) for p in parts]
 
 
+def _cache_key(train_set: PoseDataset, copies: int, shape: tuple, trunk_digest: str) -> str:
+    """What a feature cache depends on: the frames (their images), the augmentation (seed and data config),
+    the label rule for occluded keypoints, the input size, the copies and the frozen weights."""
+    frames = [str(train_set.frames[i].rgb_path) for i in range(len(train_set))]
+    doc = {"frames": frames, "seed": train_set.seed, "copies": copies, "shape": list(shape),
+           "data": {k: v for k, v in to_dict(train_set.data).items() if k != "mix"},
+           "labels": {k: v for k, v in to_dict(train_set.labels).items() if k in ("stride", "occluded",
+                                                                                 "occlusion_tol_mm")},
+           "objects": [[o.obj_id, o.xyz_mm.tolist()] for o in train_set.objects], "trunk": trunk_digest}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
 class FeatureCache:
     """The frozen layers' features of ``copies`` augmented versions of every training frame, computed once
     (``train.feature_cache``): copy ``a`` is the dataset's augmentation of epoch ``a``, so epoch ``e`` trains
@@ -269,7 +281,7 @@ class FeatureCache:
     stride), with each sample's keypoints for its labels (drawn at each step, a millisecond each)."""
 
     def __init__(self, train_set: PoseDataset, trunk, *, copies: int, limit_mb: int, device: str,
-                 batch: int = 16, progress: bool = False):
+                 batch: int = 16, progress: bool = False, path: Path | None = None, trunk_digest: str = ""):
         import torch
 
         n = len(train_set)
@@ -282,8 +294,59 @@ class FeatureCache:
                              f"{need_mb:.0f} MiB, more than train.feature_cache_mb {limit_mb}; give fewer copies, "
                              f"fewer frames (train.max_train_frames) or a larger limit")
         self.copies, self.n, self.shape, self.mb = copies, n, shape, need_mb
-        self.features = torch.empty((copies, n, *shape), dtype=torch.float16)
         self.keypoints: list[list] = [[None] * n for _ in range(copies)]
+        self.loaded_from = None
+        key = _cache_key(train_set, copies, shape, trunk_digest) if path is not None else ""
+        if path is not None and Path(path).is_file() and self._load(Path(path), key, train_set):
+            self.loaded_from = Path(path)
+            return
+        self.features = torch.empty((copies, n, *shape), dtype=torch.float16)
+        self._compute(train_set, trunk, device=device, batch=batch, progress=progress)
+        if path is not None:
+            self._save(Path(path), key)
+
+    def _load(self, path: Path, key: str, train_set: PoseDataset) -> bool:
+        """The cache from ``path`` if it was made for ``key`` (False otherwise: it is computed anew)."""
+        import torch
+
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["key"]) != key:
+                    log.warning("%s: a feature cache of other frames, augmentation or weights: computed anew", path)
+                    return False
+                feats, counts, uv, vis = z["features"], z["counts"], z["uv"], z["visible"]
+        except (OSError, ValueError, KeyError) as e:
+            raise ValueError(f"{path}: not a readable feature cache ({e}); remove it or give another "
+                             "train.feature_cache_file") from None
+        self.features = torch.from_numpy(feats)
+        edges = [spec.edges for spec in train_set.objects]
+        i0 = 0
+        for a in range(self.copies):
+            for i in range(self.n):
+                per_class = []
+                for c, count in enumerate(counts[a, i]):
+                    per_class.append((uv[i0 : i0 + count], vis[i0 : i0 + count], edges[c]))
+                    i0 += int(count)
+                self.keypoints[a][i] = per_class
+        log.info("feature cache loaded from %s", path)
+        return True
+
+    def _save(self, path: Path, key: str) -> None:
+        from kppaf_core.atomic import atomic_open
+
+        counts = np.array([[[len(uv) for uv, _, _ in pc] for pc in copy] for copy in self.keypoints])  # (A, N, C)
+        flat = [x for copy in self.keypoints for pc in copy for x in pc]
+        k = flat[0][0].shape[1] if flat else 0
+        uv = np.concatenate([f[0].reshape(-1, k, 2) for f in flat]) if flat else np.zeros((0, 0, 2))
+        vis = np.concatenate([f[1].reshape(-1, k) for f in flat]) if flat else np.zeros((0, 0), bool)
+        with atomic_open(path, "wb") as f:
+            np.savez(f, key=np.array(key), features=self.features.numpy(), counts=counts, uv=uv, visible=vis)
+        log.info("feature cache written to %s", path)
+
+    def _compute(self, train_set: PoseDataset, trunk, *, device: str, batch: int, progress: bool) -> None:
+        import torch
+
+        copies, n, need_mb = self.copies, self.n, self.mb
         bar = None
         if progress:
             from tqdm import tqdm
@@ -517,8 +580,11 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     if split is not None and tc.feature_cache:
         for m in split.frozen:
             m.eval()
+        digest = hashlib.sha256(b"".join(p.detach().cpu().numpy().tobytes() for m in split.frozen
+                                         for p in m.state_dict().values())).hexdigest()
         cache = FeatureCache(train_set, split.trunk, copies=tc.feature_cache, limit_mb=tc.feature_cache_mb,
-                             device=device, progress=progress and di.is_main)
+                             device=device, progress=progress and di.is_main, trunk_digest=digest,
+                             path=Path(tc.feature_cache_file) if tc.feature_cache_file and di.is_main else None)
         log.info("feature cache: %d copies of %d frames, %s each, %.0f MiB", cache.copies, cache.n, cache.shape,
                  cache.mb)
     mix = (sizes, cfg.data.mix) if cfg.data.mix else None

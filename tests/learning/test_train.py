@@ -671,6 +671,33 @@ def test_frozen_layers_keep_their_weights_and_the_feature_cache_trains_as_the_fr
         assert backbone and all(torch.equal(state[k], init[k]) for k in backbone), name
         assert any(not torch.equal(state[k], init[k]) for k in state if k.startswith("stages.")), name
     assert losses["cached"][0] == pytest.approx(losses["frozen"][0], rel=1e-3)
+    # A cache file: written by the first run, read by the next one that has the same frames, augmentation and
+    # frozen weights (other labels here: a wider sigma), which then trains exactly as if it had computed it.
+    import dataclasses as dc
+    import logging
+
+    cache_file = tmp_path / "cache.npz"
+    runs = {}
+    for name, sigma in (("write", 7.0), ("read", 7.0), ("read_sigma", 9.0)):
+        cfg = run_config(dataset, max_steps=2, epochs=2, val_frames=0, freeze="backbone", feature_cache=2,
+                         feature_cache_file=str(cache_file))
+        cfg = dc.replace(cfg, labels=dc.replace(cfg.labels, sigma_px=sigma))
+        logger = logging.getLogger("kppaf_core.learning.train")
+        records = []
+        handler = logging.Handler()
+        handler.emit = records.append
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+        try:
+            train(cfg, sets, tmp_path / name)
+        finally:
+            logger.removeHandler(handler)
+        runs[name] = (ckpt.load(tmp_path / name).state["model"], [r.getMessage() for r in records])
+    assert any("feature cache written to" in m for m in runs["write"][1])
+    for name in ("read", "read_sigma"):
+        assert any("feature cache loaded from" in m for m in runs[name][1]), name
+    assert all(torch.equal(v, runs["read"][0][k]) for k, v in runs["write"][0].items())
+    assert any(not torch.equal(v, runs["read_sigma"][0][k]) for k, v in runs["write"][0].items())
     assert start.config.train.freeze == "backbone"
     big = run_config(dataset, max_steps=1, val_frames=0, freeze="backbone", feature_cache=64, feature_cache_mb=1)
     with pytest.raises(ValueError, match=r"train.feature_cache 64: .* more than train.feature_cache_mb 1"):
