@@ -105,11 +105,12 @@ class Autosaver:
     loaded from it), so nothing is written until the first edit.
 
     ``last_problems`` holds what kept the last write from being a valid set (empty when it was valid),
-    ``last_error`` the error of a failed write (the next change retries).
+    ``last_error`` the error of a failed write (the next change retries). With ``lock`` (the file's
+    :class:`EditLock`) each new version of the file is locked as it is written.
     """
 
     def __init__(self, state: AuthoringState, path: Path | str, loaded: LoadedMesh, *, delay_s: float = 0.25,
-                 saved: bool = False, on_write: Callable[[], None] | None = None):
+                 saved: bool = False, on_write: Callable[[], None] | None = None, lock: "EditLock | None" = None):
         if not 0 <= delay_s <= 1.0:
             raise ValueError(f"delay_s should be in [0, 1] (edits must reach the file within a second), got {delay_s}")
         self.state = state
@@ -119,6 +120,7 @@ class Autosaver:
         # The Document last written (documents are immutable); ``saved``: the current one is the file's.
         self._saved_doc: object = state.doc if saved else None
         self.on_write = on_write  # called after every write attempt (e.g. to refresh a status line)
+        self.lock = lock  # the file's EditLock: it follows the file to each new version written
         self.saves = 0
         self.last_problems: list[str] = []
         self.last_error: str | None = None
@@ -150,6 +152,8 @@ class Autosaver:
                 self.last_error = None
                 self._saved_doc = doc
                 self.saves += 1
+                if self.lock is not None:
+                    self.lock.hold_file()
             except Exception as err:  # keep the editor running; the next change tries again
                 self.last_error = f"{type(err).__name__}: {err}"
                 log.error("autosave to %s failed: %s", self.path, self.last_error)
@@ -169,37 +173,77 @@ class Autosaver:
 
 
 class EditLock:
-    """One editor per keypoint file: an exclusive ``flock`` on ``.NAME.lock`` beside it, holding the editor's
-    process id, for as long as the editor runs (the kernel drops it when the process dies, kill -9 too).
+    """One editor per keypoint file, under every name of it: an exclusive ``flock`` on ``.NAME.lock`` beside
+    the file that is written (symbolic links resolved, so a link and its target share one lock), holding
+    the editor's process id, and a ``flock`` on the file itself (its inode), so that a hard link (another
+    name of the same file) is refused too. Each save is an atomic rename, a new inode: :meth:`hold_file`
+    locks it, and keeps every earlier one locked while another name still links it. All are held for as
+    long as the editor runs (the kernel drops them when the process dies, kill -9 too).
 
     Raises:
-        OSError: another process holds the lock; the message names its process id.
+        OSError: another process holds the lock; the message names its process id (or, for a hard link,
+            that the file is being edited under another name).
     """
 
     def __init__(self, path: Path | str):
         import fcntl
 
         self.path = Path(path)
-        self.lock_path = self.path.parent / f".{self.path.name}.lock"
+        self._target = self.path.expanduser().resolve()  # what atomic_open writes: symbolic links followed
+        self.lock_path = self._target.parent / f".{self._target.name}.lock"
         self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        self._held: list[int] = []  # descriptors of the file's inodes, each flocked
         self._fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.read(self._fd, 64).decode(errors="replace").strip() or "unknown"
             os.close(self._fd)
+            self._fd = None
             raise OSError(f"{self.path} is being edited by another kppaf author (process {holder}); stop that "
                           "one first, or edit another file") from None
+        if not self.hold_file():
+            self.release()
+            raise OSError(f"{self.path} is being edited by another kppaf author under another name (a hard "
+                          "link to the same file); stop that one first, or edit a copy")
         os.ftruncate(self._fd, 0)
         os.write(self._fd, f"{os.getpid()}\n".encode())
+
+    def hold_file(self) -> bool:
+        """Lock the file's inode as it is now (nothing to lock when it does not exist yet); inodes replaced
+        since and linked nowhere else are let go. False when another process holds this inode."""
+        import fcntl
+
+        try:
+            fd = os.open(self._target, os.O_RDONLY)
+        except OSError:
+            return True
+        if any(os.fstat(h).st_ino == os.fstat(fd).st_ino for h in self._held):
+            os.close(fd)
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        for h in [h for h in self._held if os.fstat(h).st_nlink == 0]:  # replaced, no other name left
+            os.close(h)
+            self._held.remove(h)
+        self._held.append(fd)
+        return True
 
     def release(self) -> None:
         """Let go of the file (idempotent); the lock file is removed."""
         import fcntl
 
+        for h in self._held:
+            os.close(h)  # closing the last descriptor drops its flock
+        self._held = []
         if self._fd is None:
             return
         self.lock_path.unlink(missing_ok=True)
         fcntl.flock(self._fd, fcntl.LOCK_UN)
         os.close(self._fd)
         self._fd = None
+
+

@@ -167,7 +167,7 @@ class AuthorApp:
         if self.keypoints_path is not None:
             self.autosaver = persist.Autosaver(self.state, self.keypoints_path, self.loaded,
                                                delay_s=autosave_delay_s,
-                                               saved=self.keypoints_path.exists())
+                                               saved=self.keypoints_path.exists(), lock=self._lock)
             self.autosaver.flush()  # a new FILE exists from the start
 
         self._view_lock = threading.RLock()

@@ -264,6 +264,33 @@ def test_one_editor_per_file_and_no_silent_port_change(tmp_path):
     assert not (tmp_path / ".can.json.lock").exists()
 
 
+def test_one_editor_through_a_symlink_or_a_hard_link(tmp_path):
+    """The lock was ``.NAME.lock`` beside the name given while the write followed the link: an editor on
+    link.json ran beside the one on kp.json, and its autosave replaced the other's edits. Every name of one
+    file now has one editor: a symbolic link (to the file or to its folder) and a hard link are refused,
+    also after the first editor has rewritten the file (an atomic rename: a new inode under kp.json)."""
+    kp = tmp_path / "kp.json"
+    first = start(CAN, keypoints=kp, port=0)  # writes kp.json at once
+    try:
+        (tmp_path / "link.json").symlink_to("kp.json")
+        (tmp_path / "dir").symlink_to(tmp_path, target_is_directory=True)
+        os.link(kp, tmp_path / "hard.json")
+        for name in ("link.json", "dir/kp.json"):
+            with pytest.raises(OSError, match=rf"being edited by another kppaf author \(process {os.getpid()}\)"):
+                start(CAN, keypoints=tmp_path / name, port=0)
+        with pytest.raises(OSError, match="hard.json is being edited by another kppaf author under another name"):
+            start(CAN, keypoints=tmp_path / "hard.json", port=0)
+        first.state.add_keypoint([0.0, 0.0, 0.0])
+        first.autosaver.flush()  # kp.json replaced: hard.json keeps the old inode, still held
+        with pytest.raises(OSError, match="under another name"):
+            start(CAN, keypoints=tmp_path / "hard.json", port=0)
+        assert not list(tmp_path.glob(".link.json.lock")) and not list(tmp_path.glob(".hard.json.lock"))
+    finally:
+        first.stop()
+    again = start(CAN, keypoints=tmp_path / "link.json", port=0)  # stopped: free under every name
+    again.stop()
+
+
 def test_save_and_export_write_only_in_the_apps_folder(tmp_path):
     """A page (or a slip) cannot make Save or Export write anywhere: only under the folder of --keypoints
     (or --write-dir); a relative name lands there; a symbolic link leading out is refused too."""
