@@ -28,6 +28,7 @@ from typing import Any, Literal, Mapping
 
 __all__ = [
     "STRIDE", "MAX_KEYPOINTS", "MAX_EDGES", "MAX_CLASSES", "MAX_INPUT_SIDE", "MAX_COORD_MM",
+    "MAX_IMAGE_SIDE",
     "Range", "field_range", "to_dict", "from_dict",
     "PeakConfig", "GroupConfig", "PnPConfig", "DecodeConfig",
     "LabelConfig", "ModelConfig", "DataConfig", "TrainConfig", "RunConfig", "SynthConfig",
@@ -53,6 +54,9 @@ MAX_INPUT_SIDE = 4096
 """Network input height or width, pixels."""
 MAX_COORD_MM = 100_000.0
 """Largest absolute keypoint or symmetry-axis coordinate, mm (100 m: no object is larger)."""
+MAX_IMAGE_SIDE = 8192
+"""Width or height of an image file kppaf reads (a frame's colour, depth, mask or label image, predict's
+image), pixels, checked on the file's header before decoding: a 748 KB PNG can claim 16000x16000."""
 
 Backbone = Literal["vgg19", "mobilenet", "efficientnet-lite0"]
 Method = Literal["sqpnp", "epnp", "ap3p"]

@@ -498,3 +498,21 @@ def write_ycbv_drill_obj(tiny: TinyYcbv) -> Path:
     box = trimesh.creation.box(extents=np.asarray(BOX_EXTENTS_MM) / 1000.0)
     path.write_text("mtllib ./textured_simple.obj.mtl\n" + box.export(file_type="obj"))
     return path
+
+
+def write_png_bomb(path: str | os.PathLike[str], side: int = 16000) -> Path:
+    """A real, valid grey PNG of ``side`` x ``side`` zero pixels (a decompression bomb: 16000 px a side is
+    about 250 KB on disk, 256 MB decoded), compressed row by row so that writing it never holds the image."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    comp = zlib.compressobj(9)
+    row = bytes(side + 1)  # filter byte 0, then the zero pixels
+    idat = b"".join(comp.compress(row) for _ in range(side)) + comp.flush()
+    path = Path(path)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0))
+                     + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path

@@ -33,7 +33,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from kppaf_core.hosts import LOOPBACK_HOSTS, host_allowed, origin_allowed
 from kppaf_web import schemas as S
 from kppaf_core.config import MAX_EDGES, MAX_KEYPOINTS
-from kppaf_web.errors import BadRequest, Forbidden, NotFound, Unavailable
+from kppaf_web.errors import BadRequest, Forbidden, NotFound, TooLarge, Unavailable
 from kppaf_web.frames import FRAME_ID_PATTERN
 from kppaf_web.inspector import Inspector
 
@@ -225,7 +225,8 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
     async def validation_error(request: Request, exc: RequestValidationError):
         return _error(422, _validation_message(exc))
 
-    for cls, status in ((NotFound, 404), (Unavailable, 409), (Forbidden, 403), (BadRequest, 400)):
+    for cls, status in ((NotFound, 404), (Unavailable, 409), (Forbidden, 403), (BadRequest, 400),
+                        (TooLarge, 413)):
         def handler(request: Request, exc: Exception, status: int = status):
             return _error(status, str(exc))
 

@@ -15,5 +15,9 @@ class Forbidden(PermissionError):
     """A file outside the dataset root: a symbolic link leading out of it (403)."""
 
 
+class TooLarge(ValueError):
+    """A frame's image larger than kppaf reads (``config.MAX_IMAGE_SIDE`` a side): a decompression bomb (413)."""
+
+
 class BadRequest(ValueError):
     """A request that names things correctly but asks for something impossible (400)."""

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kppaf_core.data.bop import DatasetError
+from kppaf_core.data.bop import DatasetError, ImageTooLarge, image_size
 from kppaf_core.data.frame_index import FrameIndex
 from kppaf_web import encode
-from kppaf_web.errors import Forbidden, NotFound
+from kppaf_web.errors import Forbidden, NotFound, TooLarge
 
 _LOG = logging.getLogger(__name__)
 
@@ -27,6 +27,12 @@ _BROWSER_IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 _MAX_THUMBS = 4096  # thumbnails kept (about 5 kB each)
 _ID_RE = re.compile(r"^[A-Za-z0-9_]{1,64}-\d{6,9}-\d{6,9}$")
 FRAME_ID_PATTERN = _ID_RE.pattern
+
+
+def _too_large(ref: "FrameRef", path: Path, err: ImageTooLarge) -> str:
+    """The refusal of a frame's oversized image, with the file's name only (not the server's paths)."""
+    _LOG.warning("frame %s: %s", ref.id, err)
+    return f"frame {ref.id!r}: {path.name}{str(err).removeprefix(str(path))}"
 
 
 class FrameRef:
@@ -221,6 +227,8 @@ class Frames:
         path = self._rgb_path(ref)
         try:
             return ref.frame.load_rgb()
+        except ImageTooLarge as err:
+            raise TooLarge(_too_large(ref, path, err)) from None
         except (DatasetError, OSError) as err:
             # The reason, without the server's paths: a page of another user should not learn them.
             _LOG.warning("frame %s: %s", ref.id, err)
@@ -233,6 +241,7 @@ class Frames:
         path = self._rgb_path(ref)
         ext = path.suffix.lower()
         if ext in _BROWSER_IMAGE_EXTS:
+            self.image_hw(ref)  # a decompression bomb is refused here, not sent to the browser to decode
             return path, None, "image/png" if ext == ".png" else "image/jpeg"
         return None, encode.rgb_png(self.load_rgb(ref)), "image/png"
 
@@ -252,8 +261,6 @@ class Frames:
 
     def image_hw(self, ref: FrameRef) -> tuple[int, int]:
         """``(height, width)`` of the frame's image, read from the file's header once."""
-        from PIL import Image
-
         with self._lock:
             hw = self._hw.get(ref.id)
         if hw is not None:
@@ -266,9 +273,11 @@ class Frames:
         else:
             path = self.checked(ref.frame.rgb_path)
             try:
-                with Image.open(path) as im:
-                    hw = (im.height, im.width)
-            except (OSError, ValueError) as err:  # PIL's UnidentifiedImageError is an OSError
+                w, h = image_size(path)
+                hw = (h, w)
+            except ImageTooLarge as err:
+                raise TooLarge(_too_large(ref, path, err)) from None
+            except (OSError, ValueError) as err:
                 _LOG.warning("frame %s: %s: %s", ref.id, path, err)
                 raise NotFound(f"frame {ref.id!r}: its image {path.name!r} is missing or not a readable "
                                "image") from None

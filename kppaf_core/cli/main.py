@@ -645,9 +645,9 @@ def predict(
     if image is None or not K:
         raise ValueError("give IMAGE and --K (or --dataset DIR)")
     Km = _parse_K(K)
-    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{image}: cannot be read as an image")
+    from kppaf_core.data.bop import read_image
+
+    bgr = read_image(image, cv2.IMREAD_COLOR)  # its size checked on the header first
     predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)

@@ -28,8 +28,10 @@ import logging
 import math
 import os
 import re
+import struct
 import threading
 import types
+import warnings
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -39,6 +41,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from kppaf_core.atomic import atomic_write_text
+from kppaf_core.config import MAX_IMAGE_SIDE
 from kppaf_core.data.frame_index import FrameIndex
 from kppaf_core.geometry import rigid
 
@@ -51,12 +54,15 @@ __all__ = [
     "Camera",
     "DatasetError",
     "DatasetSummary",
+    "ImageTooLarge",
     "Frame",
     "Instance",
     "ModelInfo",
     "PoseResult",
     "SplitSummary",
     "Target",
+    "image_size",
+    "read_image",
     "read_results_csv",
     "results_csv_name",
     "write_results_csv",
@@ -303,7 +309,7 @@ class Frame:
         """(H, W, 3) uint8 RGB. Gray images are repeated into 3 channels; 16-bit images scaled to 8 bit."""
         if self.rgb_path is None:
             raise DatasetError(f"{self._where()}: no rgb/ or gray/ image in the dataset")
-        img = _imread(self.rgb_path)
+        img = read_image(self.rgb_path)
         if img.dtype == np.uint16:
             img = (img.astype(np.uint32) * 255 // 65535).astype(np.uint8)
         elif img.dtype != np.uint8:
@@ -324,14 +330,11 @@ class Frame:
             raise DatasetError(
                 f"{self._where()}: depth_scale unknown (neither scene_camera.json nor camera.json gives it)"
             )
-        depth = _imread(self.depth_path)
+        depth = read_image(self.depth_path)
         if depth.ndim != 2:
             raise DatasetError(f"{self.depth_path}: expected a single-channel depth image, got {depth.shape}")
         if self.rgb_path is not None:
-            from PIL import Image  # the header only: the colour image is not decoded
-
-            with Image.open(self.rgb_path) as im:
-                wh = (im.width, im.height)
+            wh = image_size(self.rgb_path)  # the header only: the colour image is not decoded
             if (depth.shape[1], depth.shape[0]) != wh:
                 raise DatasetError(
                     f"{self.depth_path}: depth image of {depth.shape[1]}x{depth.shape[0]} px, but the colour image "
@@ -356,19 +359,102 @@ class Frame:
         return _load_mask(inst.mask_path, inst.mask_label)
 
 
-def _imread(path: Path) -> np.ndarray:
-    import cv2  # imported where used: listing a dataset needs no OpenCV
+# ----------------------------------------------------------------------------------------------------------
+# Image files, read with a bound on their size: a PNG of 748 KB can hold 16000x16000 pixels (a decompression
+# bomb, 768 MB decoded; PIL and OpenCV stop only well past that, with their own errors). Every reader of a
+# frame's images (colour, depth, masks, label images; eval, train, predict, inspect) reads the size from the
+# file's header first (PNG and JPEG parsed here, other formats through PIL's lazy open) and refuses an image
+# wider or higher than ``config.MAX_IMAGE_SIDE`` before a pixel is decoded.
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+class ImageTooLarge(DatasetError):
+    """An image wider or higher than ``config.MAX_IMAGE_SIDE``; the message names the file and its size."""
+
+
+_PNG = b"\x89PNG\r\n\x1a\n"
+# JPEG start-of-frame markers (the size is in them); C4, C8 and CC are other segments.
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_size(f) -> tuple[int, int] | None:
+    f.seek(2)
+    while True:
+        byte = f.read(1)
+        while byte and byte != b"\xff":  # garbage between segments: skip, as decoders do
+            byte = f.read(1)
+        while byte == b"\xff":  # fill bytes
+            byte = f.read(1)
+        if not byte:
+            return None
+        marker = byte[0]
+        if marker in (0x01, *range(0xD0, 0xD8)):  # no length
+            continue
+        if marker == 0xD9:
+            return None
+        head = f.read(2)
+        if len(head) < 2:
+            return None
+        (length,) = struct.unpack(">H", head)
+        if marker in _SOF:
+            body = f.read(5)
+            if len(body) < 5:
+                return None
+            h, w = struct.unpack(">HH", body[1:5])
+            return w, h
+        f.seek(length - 2, 1)
+
+
+def image_size(path: Path | str) -> tuple[int, int]:
+    """``(width, height)`` of an image file from its header; ``ImageTooLarge`` past ``MAX_IMAGE_SIDE`` a
+    side, ``DatasetError`` when it is missing or no image."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(24)
+            size = None
+            if head[:8] == _PNG and head[12:16] == b"IHDR":
+                size = struct.unpack(">II", head[16:24])
+            elif head[:2] == b"\xff\xd8":
+                size = _jpeg_size(f)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: file not found") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read: {e}") from e
+    if size is None:
+        from PIL import Image
+
+        try:
+            with warnings.catch_warnings():  # PIL warns past its own limit: the check below says it plainly
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                with Image.open(path) as im:
+                    size = (im.width, im.height)
+        except Image.DecompressionBombError as e:
+            raise ImageTooLarge(f"{path}: an image larger than {MAX_IMAGE_SIDE} px a side ({e}); "
+                                "kppaf reads images up to that size") from None
+        except (OSError, ValueError) as e:  # PIL's UnidentifiedImageError is an OSError
+            raise DatasetError(f"{path}: not a readable image ({e})") from None
+    w, h = (int(v) for v in size)
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE:
+        raise ImageTooLarge(f"{path}: image of {w}x{h} px, larger than kppaf reads ({MAX_IMAGE_SIDE} px a side): "
+                            "a decompression bomb, or an image to scale down first")
+    return w, h
+
+
+def read_image(path: Path | str, flags: int | None = None) -> np.ndarray:
+    """The pixels of an image file as OpenCV reads them (``cv2.IMREAD_UNCHANGED`` unless ``flags``), after
+    :func:`image_size` has checked its size."""
+    import cv2  # imported where used
+
+    path = Path(path)
+    image_size(path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if flags is None else flags)
     if img is None:
-        if not path.exists():
-            raise DatasetError(f"{path}: file not found")
         raise DatasetError(f"{path}: cannot decode image")
     return img
 
 
 def _load_mask(path: Path, label: int | None) -> np.ndarray:
-    img = _imread(path)
+    img = read_image(path)
     if img.ndim == 3:
         img = img[:, :, 0]
     return img == label if label is not None else img > 0

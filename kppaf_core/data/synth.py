@@ -45,7 +45,7 @@ import numpy as np
 
 from kppaf_core.atomic import atomic_open, atomic_write_text, file_mode
 from kppaf_core.config import SynthConfig
-from kppaf_core.data.bop import mask_bbox
+from kppaf_core.data.bop import DatasetError, mask_bbox, read_image
 from kppaf_core.geometry import project_cam
 
 __all__ = ["SYNTH_FORMAT_VERSION", "SynthConfig", "SynthError", "SynthSummary", "frame_location", "synthesize"]
@@ -373,9 +373,10 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, files: Sequence[Path
     h, w = cfg.image_hw
     if files and rng.random() >= cfg.procedural_background_fraction:
         path = files[int(rng.integers(len(files)))]
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise SynthError(f"{path}: cannot decode the background image")
+        try:
+            img = read_image(path, cv2.IMREAD_COLOR)  # its size checked on the header first
+        except DatasetError as err:
+            raise SynthError(f"{err} (a background image)") from None
         ih, iw = img.shape[:2]
         # The largest crop with the frame's aspect, scaled by 0.4-1, at a random place.
         ch, cw = (ih, ih * w / h) if iw * h >= ih * w else (iw * h / w, iw)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from kppaf_core.atomic import atomic_write_text
-from kppaf_core.data.bop import DatasetError, mask_bbox
+from kppaf_core.data.bop import DatasetError, image_size, mask_bbox, read_image
 from kppaf_core.data.ycbv import ALL_FRAMES, MODEL_FRAME_WARNING, YcbVideoDataset
 
 __all__ = ["MODEL_FRAME_NOTE", "write_bop_copy"]
@@ -64,7 +64,6 @@ def write_bop_copy(dataset: YcbVideoDataset, out: str | os.PathLike[str], *, spl
             YCB-Video reader (naming file and field).
     """
     import cv2
-    from PIL import Image
 
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -122,9 +121,9 @@ def write_bop_copy(dataset: YcbVideoDataset, out: str | os.PathLike[str], *, spl
         if frame.instances:
             if label_path is None:
                 raise DatasetError(f"{dataset.root}: {where}: no -label.png")
-            label = cv2.imread(str(label_path), cv2.IMREAD_UNCHANGED)
-        with Image.open(frame.rgb_path) as im:
-            hw = (im.height, im.width)
+            label = read_image(label_path)
+        w, h = image_size(frame.rgb_path)
+        hw = (h, w)
         hw0 = hw0 or (hw, frame.K, frame.depth_scale)
         t = tables.setdefault(frame.scene_id, {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}})
         key = str(frame.im_id)

@@ -355,10 +355,9 @@ def _image_width(frame) -> int | None:
     """The frame's width from its image's header (the pixels are not decoded), None without an image."""
     if frame.rgb_path is None:
         return None
-    from PIL import Image
+    from kppaf_core.data.bop import image_size
 
-    with Image.open(frame.rgb_path) as im:
-        return int(im.width)
+    return image_size(frame.rgb_path)[0]
 
 
 def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int, str] | None = None) -> str:

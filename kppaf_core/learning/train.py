@@ -286,10 +286,18 @@ def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Pat
             torch.cuda.set_device(di.local_rank)
         tdist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
     out_dir = Path(out_dir)
+    created = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         return _train(cfg, list(keypoint_sets), out_dir, device, resume, progress, di, open_dataset, OpenPoseNet,
                       DataLoader)
+    except BaseException:
+        if created:  # a refused run leaves no empty --out folder behind
+            try:
+                out_dir.rmdir()
+            except OSError:  # not empty (a checkpoint, config.json): kept
+                pass
+        raise
     finally:
         if di.world_size > 1 and tdist.is_initialized():
             tdist.destroy_process_group()
@@ -395,13 +403,14 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
         # Shown from 1 (the bar and the printed lines alike); the checkpoint and log.jsonl keep the index.
         shown_epoch = epoch + 1
         shown_epochs = epoch + math.ceil((total_steps - epoch_start) / steps_per_epoch)
-        for batch in loader:
+        for batch in _batches(loader):
             x = batch["image"].to(device, non_blocking=True)
             hm_gt = batch["heatmaps"].to(device, non_blocking=True)
             paf_gt = batch["pafs"].to(device, non_blocking=True)
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
                 heatmaps, pafs = net(x)
             loss = stage_loss(heatmaps, pafs, hm_gt, paf_gt, fg_weight=tc.fg_weight)
+            _check_finite(loss, step + 1, path, di)  # before the step: the weights and checkpoint stay good
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -449,6 +458,52 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                  "weights_sha256": weights_digest(model)}
     (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2) + "\n")
     return metrics
+
+
+class NonFiniteLoss(ValueError):
+    """The training loss became NaN or infinite: the run stops, its last checkpoint (if any) untouched."""
+
+
+def _check_finite(loss, step: int, path: Path, di: DistInfo) -> None:
+    """Stop at the first non-finite loss, on every process together (DDP ranks would wait on each other)."""
+    import torch
+
+    bad = ~torch.isfinite(loss.detach().float())
+    if di.world_size > 1:
+        import torch.distributed as tdist
+
+        bad = bad.to(torch.int32)
+        tdist.all_reduce(bad, op=tdist.ReduceOp.MAX)
+    if bool(bad):
+        kept = (f"the last good checkpoint is kept: {path}" if path.exists()
+                else "no checkpoint was written")
+        raise NonFiniteLoss(f"step {step}: the loss is {float(loss.detach())} (not finite): training stopped; {kept}. "
+                            "Weights that are already NaN (--init), a too high --train.lr or bad labels cause this")
+
+
+def _batches(loader) -> Iterator:
+    """The loader's batches; an error in a worker process is raised as the worker raised it, its own
+    one-line message (torch's DataLoader re-raises it with the worker's whole traceback as the message)."""
+    it = iter(loader)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except Exception as err:
+            text = str(err)
+            if "in DataLoader worker process" not in text or "Original Traceback" not in text:
+                raise
+            last = text.rstrip().splitlines()[-1]
+            name = f"{type(err).__module__}.{type(err).__qualname__}: "
+            if not last.startswith(name):
+                raise
+            try:
+                own = type(err)(last[len(name):])
+            except Exception:  # an error class built otherwise: torch's message as it is
+                raise err from None
+            raise own from None
+        yield batch
 
 
 def _epoch_line(shown: int, shown_total: int, steps_in: int, steps_per_epoch: int, step: int,
