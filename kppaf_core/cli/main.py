@@ -257,7 +257,7 @@ def symmetries(
     discrete, continuous = suggestions_to_symmetries(found)
     bop = to_bop(discrete, continuous)
     print("as in BOP's models_info.json:")
-    print(json.dumps(bop))
+    print(json.dumps(bop, allow_nan=False))
     if len(discrete) and not continuous:
         problems = check_closure(symmetry_transforms(discrete, continuous))
         if problems:
@@ -665,7 +665,7 @@ def predict(
     where = "" if out is not None else " (the current folder; --out FILE to choose)"
     out = Path(out) if out is not None else Path.cwd() / (image.name + ".kppaf.json")
     doc = {"image": str(image), "K": Km.tolist(), **pred.to_dict()}
-    atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None) + "\n")
+    atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None, allow_nan=False) + "\n")
     print(f"wrote {out.resolve()}{where}")
     if not any(i.has_pose for i in pred.instances):
         print(_no_pose_hint(f"in {image}", predictor.decode_cfg, checkpoint, grouped=len(pred.instances)),
@@ -848,7 +848,8 @@ def eval_(
         print(format_edge_support(found, names))
         path = Path(out) / "edges.json"
         atomic_write_text(path, json.dumps({"dataset": str(dataset), "split": split, "min_visib": 0.5,
-                                            "objects": [es.to_dict() for es in found.values()]}, indent=1))
+                                            "objects": [es.to_dict() for es in found.values()]},
+                                           indent=1, allow_nan=False))
         print(f"wrote edges: {path}")
     if no_pose is not None:
         print(no_pose, file=sys.stderr)
@@ -1227,7 +1228,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             raise ValueError(str(err)) from None
         print(format_report(report))
         if json_out is not None:
-            atomic_write_text(json_out, json.dumps(report, indent=2) + "\n")
+            atomic_write_text(json_out, json.dumps(report, indent=2, allow_nan=False) + "\n")
             print(f"wrote {json_out}")
         return 0 if report["ddp"] is None or report["ddp"]["returncode"] == 0 else 1
 
@@ -1242,7 +1243,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             also = "" if e.min_ratio is None else f" (target also: at least {e.min_ratio:g}x the baseline's speed)"
             print(f"    {e.note}{also}")
     if json_out is not None:
-        atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2) + "\n")
+        atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2, allow_nan=False) + "\n")
         print(f"wrote {json_out}")
     return 0
 

@@ -765,7 +765,7 @@ def _finish_frame(rng: np.random.Generator, cfg: SynthConfig, i: int, targets: S
 def _json_by_id(table: Mapping[str, Any]) -> str:
     """A scene JSON file: one image per line, keys in numeric order (as bop_toolkit writes them)."""
     keys = sorted(table, key=int)
-    lines = [f"  {json.dumps(k)}: {json.dumps(table[k])}" for k in keys]
+    lines = [f"  {json.dumps(k, allow_nan=False)}: {json.dumps(table[k], allow_nan=False)}" for k in keys]
     return "{\n" + ",\n".join(lines) + ("\n" if lines else "") + "}\n"
 
 
@@ -868,7 +868,7 @@ def _settings(seed: int, cfg: SynthConfig, targets: Sequence[_Target], backgroun
         "generator": "kppaf.synth",
         "version": SYNTH_FORMAT_VERSION,
         "seed": int(seed),
-        "config": json.loads(json.dumps(dataclasses.asdict(cfg))),
+        "config": json.loads(json.dumps(dataclasses.asdict(cfg), allow_nan=False)),
         "objects": [{"obj_id": t.obj_id, "mesh_sha256": t.mesh_sha256, "mesh_units": t.mesh_units,
                      "texture_sha256": t.texture_sha256,
                      "symmetries_discrete": t.info.get("symmetries_discrete", []),
@@ -921,7 +921,7 @@ def _check_or_start(out_dir: Path, settings: dict[str, Any], notes: dict[str, An
         compare = {k: v for k, v in recorded.items() if k != "notes"}
         if isinstance(compare.get("config"), dict):
             # Fields added since the dataset was begun: their defaults draw the frames they drew before.
-            defaults = json.loads(json.dumps(dataclasses.asdict(SynthConfig())))
+            defaults = json.loads(json.dumps(dataclasses.asdict(SynthConfig()), allow_nan=False))
             compare["config"] = {**{k: v for k, v in defaults.items() if k not in compare["config"]},
                                  **compare["config"]}
         diffs = _differences(compare, settings, "")
@@ -941,7 +941,7 @@ def _check_or_start(out_dir: Path, settings: dict[str, Any], notes: dict[str, An
                          "choose an empty or new folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     recorded = {**settings, "notes": notes}
-    atomic_write_text(path, json.dumps(recorded, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(recorded, indent=2, allow_nan=False) + "\n")
     return recorded
 
 
@@ -951,11 +951,11 @@ def _write_models(out_dir: Path, cfg: SynthConfig, targets: Sequence[_Target]) -
     for t in targets:
         _write_bytes_if_changed(models / f"obj_{t.obj_id:06d}.ply", _ply_bytes(t.mesh))
     info = {str(t.obj_id): t.info for t in sorted(targets, key=lambda t: t.obj_id)}
-    _write_text_if_changed(models / "models_info.json", json.dumps(info, indent=2) + "\n")
+    _write_text_if_changed(models / "models_info.json", json.dumps(info, indent=2, allow_nan=False) + "\n")
     h, w = cfg.image_hw
     camera = {"width": w, "height": h, "fx": cfg.fx, "fy": cfg.fy, "cx": cfg.cx, "cy": cfg.cy,
               "depth_scale": cfg.depth_scale}
-    _write_text_if_changed(out_dir / "camera.json", json.dumps(camera, indent=2) + "\n")
+    _write_text_if_changed(out_dir / "camera.json", json.dumps(camera, indent=2, allow_nan=False) + "\n")
 
 
 def _write_test_targets(out_dir: Path, cfg: SynthConfig) -> None:
@@ -977,7 +977,8 @@ def _write_test_targets(out_dir: Path, cfg: SynthConfig) -> None:
                     counts[int(gt["obj_id"])] += 1
             rows += [{"im_id": int(key), "inst_count": c, "obj_id": o, "scene_id": int(scene_dir.name)}
                      for o, c in sorted(counts.items())]
-    text = "[\n" + ",\n".join(f"  {json.dumps(r, sort_keys=True)}" for r in rows) + ("\n" if rows else "") + "]\n"
+    text = ("[\n" + ",\n".join(f"  {json.dumps(r, sort_keys=True, allow_nan=False)}" for r in rows)
+            + ("\n" if rows else "") + "]\n")
     _write_text_if_changed(out_dir / "test_targets_bop19.json", text)
 
 
@@ -1060,7 +1061,7 @@ def synthesize(keypoint_files: Sequence[Path | str], out_dir: Path | str, *, fra
     before = int(recorded.get("notes", {}).get("frames", 0))
     if frames > before:  # informative only: completeness is judged frame by frame
         recorded["notes"] = _notes(targets, frames)
-        atomic_write_text(out_dir / _CONFIG_FILE, json.dumps(recorded, indent=2) + "\n")
+        atomic_write_text(out_dir / _CONFIG_FILE, json.dumps(recorded, indent=2, allow_nan=False) + "\n")
     elif before > frames:
         _LOG.info("%s holds %d frames from an earlier run; %d were asked for, the others are kept",
                   out_dir, before, frames)

@@ -42,7 +42,7 @@ MODEL_FRAME_NOTE = ("original YCB-Video model frame (as the release's models/<cl
 
 
 def _json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
 def write_bop_copy(dataset: YcbVideoDataset, out: str | os.PathLike[str], *, split: str | None = None,

@@ -458,7 +458,7 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
                   "description": m.description, "threshold": m.threshold_text} for m in METRICS]
     doc = finite({"dataset": dataset_name, "split": split, "metrics": described, "tables": tables,
                   "instances": [asdict(s) for s in result.scores]})
-    atomic_write_text(paths["json"], json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(paths["json"], json.dumps(doc, indent=2, allow_nan=False) + "\n")
     write_results_csv(paths["csv"], result.estimates)
     curves_png(result, paths["curves"], names)
     return paths

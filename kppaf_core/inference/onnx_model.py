@@ -95,7 +95,7 @@ def metadata_text(info: OnnxModelInfo) -> str:
         "outputs": {"heatmaps": "(B, sum K + 1, H/stride, W/stride) float32, background last",
                     "pafs": "(B, sum 2E, H/stride, W/stride) float32"},
         "source": info.source,
-    })
+    }, allow_nan=False)
 
 
 def parse_metadata(text: str | None, where: str) -> OnnxModelInfo:

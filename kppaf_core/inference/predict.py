@@ -219,10 +219,14 @@ class Predictor:
     and ``backend(x) -> (heatmaps, pafs)``) or a torch module, run as a ``TorchNetwork`` on ``device``.
     Letterboxing, scales, decoding and PnP are the same for every backend.
     ``keypoint_sets``: the objects' keypoint sets (names of objects and keypoints), where known.
+    ``source``: the model's file, named in errors (``load`` sets it). Maps that are not finite (NaN or inf:
+    broken weights) are refused with a ``ValueError``, never decoded into poses and scores.
     """
 
     def __init__(self, network, objects: Sequence[ObjectSpec], *, input_hw: tuple[int, int],
-                 decode_cfg: DecodeConfig = DecodeConfig(), device: str = "cpu", keypoint_sets: Sequence = ()):
+                 decode_cfg: DecodeConfig = DecodeConfig(), device: str = "cpu", keypoint_sets: Sequence = (),
+                 source: str | None = None):
+        self.source = source or "the network"
         self.backend = network if hasattr(network, "kind") else TorchNetwork(network, device=device)
         self.objects = list(objects)
         self.input_hw = tuple(input_hw)
@@ -261,7 +265,7 @@ class Predictor:
         fuse_batch_norm(model)  # inference only: this model is the predictor's own
         objects = [ObjectSpec.from_keypoint_set(ks, oid) for ks, oid in zip(c.keypoint_sets, c.config.obj_ids)]
         return cls(model, objects, input_hw=c.config.data.input_hw, device=device,
-                   decode_cfg=decode_cfg or c.config.decode, keypoint_sets=c.keypoint_sets)
+                   decode_cfg=decode_cfg or c.config.decode, keypoint_sets=c.keypoint_sets, source=str(c.path))
 
     @classmethod
     def from_onnx(cls, path: Path | str, *, device: str = "cpu", decode_cfg: DecodeConfig | None = None,
@@ -281,7 +285,7 @@ class Predictor:
             hw = info.input_hw if scale == 1.0 else scaled_hw(info.input_hw, scale, info.stride)
             info.check_input_hw(hw, f"{path} (decode scale {scale:g})")
         return cls(net, objects, input_hw=info.input_hw, device=device, decode_cfg=decode_cfg,
-                   keypoint_sets=info.keypoint_sets)
+                   keypoint_sets=info.keypoint_sets, source=str(path))
 
     def preprocess(self, image_rgb: np.ndarray, input_hw: tuple[int, int] | None = None,
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -329,6 +333,11 @@ class Predictor:
                 t_pre[i] += time.perf_counter() - t0
             t1 = time.perf_counter()
             heatmaps, pafs = self.backend(np.concatenate(xs))  # (B, sum K + 1, Hm, Wm), (B, sum 2E, Hm, Wm)
+            for name, maps in (("heatmaps", heatmaps), ("PAFs", pafs)):
+                if not np.isfinite(maps).all():
+                    raise ValueError(f"{self.source}: the network's {name} hold {int((~np.isfinite(maps)).sum())} "
+                                     "values that are NaN or infinite: its weights are broken (no pose is "
+                                     "decoded from them)")
             for i in range(B):
                 h, p = heatmaps[i], pafs[i]
                 if hw != self.input_hw:  # heatmaps and PAFs share one sampling grid

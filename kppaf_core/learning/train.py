@@ -370,7 +370,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     elif path.exists():
         raise ValueError(f"{path} exists: pass --resume to continue that run, or choose another --out")
     if di.is_main:
-        atomic_write_text(out_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+        atomic_write_text(out_dir / "config.json", json.dumps(to_dict(cfg), indent=2, allow_nan=False) + "\n")
     net = DistributedDataParallel(model) if di.world_size > 1 else model
 
     def save(metrics_now: dict) -> None:
@@ -426,7 +426,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             if di.is_main:
                 with open(log_file, "a") as f:
                     f.write(json.dumps({"step": step, "epoch": epoch, "loss": loss_value,
-                                        "lr": sched.get_last_lr()[0]}) + "\n")
+                                        "lr": sched.get_last_lr()[0]}, allow_nan=False) + "\n")
             if step % tc.checkpoint_every == 0 and step < total_steps:
                 save(metrics)
             if step >= total_steps:
@@ -440,7 +440,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             metrics["val"] = validate(model, objects, ds, cfg, device)
             log.info("step %d: validation %s", step, metrics["val"])
             with open(log_file, "a") as f:
-                f.write(json.dumps({"step": step, "epoch": epoch, "val": metrics["val"]}) + "\n")
+                f.write(json.dumps({"step": step, "epoch": epoch, "val": metrics["val"]}, allow_nan=False) + "\n")
             if bar is not None:
                 bar.write(_epoch_line(shown_epoch, shown_epochs, steps_in_epoch, steps_per_epoch, step, metrics["val"]))
         save(metrics)
@@ -456,7 +456,7 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     rank_info = {"rank": di.rank, "world_size": di.world_size, "samples_per_step": samples_per_step,
                  "effective_batch": samples_per_step * di.world_size, "step": step,
                  "weights_sha256": weights_digest(model)}
-    (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2) + "\n")
+    (out_dir / f"rank{di.rank}.json").write_text(json.dumps(rank_info, indent=2, allow_nan=False) + "\n")
     return metrics
 
 

@@ -91,9 +91,11 @@ def export(
     if fmt in ("bop", "pvnet") and vertices_mm is None:
         raise ValueError(f"the {fmt} export needs the mesh (vertices_mm)")
     if fmt == "bop":
-        return {"models_info.json": json.dumps(bop_models_info(ks, vertices_mm, obj_id=obj_id), indent=2) + "\n"}
+        info = bop_models_info(ks, vertices_mm, obj_id=obj_id)
+        return {"models_info.json": json.dumps(info, indent=2, allow_nan=False) + "\n"}
     if fmt == "coco":
-        return {"coco_category.json": json.dumps(coco_category(ks, category_id=obj_id), indent=2) + "\n"}
+        category = coco_category(ks, category_id=obj_id)
+        return {"coco_category.json": json.dumps(category, indent=2, allow_nan=False) + "\n"}
     if fmt == "pvnet":
         return pvnet_files(ks, vertices_mm, units=units)
     if fmt == "json":

@@ -363,7 +363,7 @@ def load_draft(path: Path | str) -> tuple[dict[str, Any], list[str]]:
 
 
 def _dumps_data(data: Mapping[str, Any]) -> str:
-    return json.dumps(data, indent=2) + "\n"
+    return json.dumps(data, indent=2, allow_nan=False) + "\n"
 
 
 def dumps(ks: KeypointSet) -> str:
@@ -434,7 +434,7 @@ def json_schema() -> dict[str, Any]:
 
 
 def schema_text() -> str:
-    return json.dumps(json_schema(), indent=2, sort_keys=True) + "\n"
+    return json.dumps(json_schema(), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
 def ring_edges(xyz_mm: np.ndarray, axis: np.ndarray) -> list[tuple[int, int]]:

@@ -107,3 +107,65 @@ def test_a_decompression_bomb_gets_413_from_inspect_and_the_server_stays_small(t
         other = [f for f in frames if f != bomb_id][0]
         assert client.get(f"/api/frames/{other}/thumbnail").status_code == 200
         assert client.get(f"/api/frames/{other}/overlay").status_code == 200
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Item 5: NaN and inf
+
+
+def strict_json(text: str):
+    """JSON as the standard has it: Python's json reads NaN and Infinity, which no other reader does."""
+    def refuse(name):
+        raise ValueError(f"{name} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def broken_weights(src: Path, dst: Path, value: float, keys: str = "") -> Path:
+    """A copy of checkpoint ``src`` with every float weight whose name contains ``keys`` set to ``value``."""
+    import torch
+
+    d = torch.load(src, weights_only=True)
+    for k, v in d["state"]["model"].items():
+        if keys in k and v.is_floating_point():
+            v.fill_(value)
+    torch.save(d, dst)
+    return dst
+
+
+def test_training_stops_at_the_first_non_finite_loss_and_keeps_the_last_good_checkpoint(tiny, tmp_path):
+    """A run whose loss became NaN went on to exit 0, saved NaN weights and wrote "loss": NaN into
+    log.jsonl; train --init from NaN weights did the same. Now the run stops with exit 2 at that step."""
+    import torch
+
+    ks = box_set(tiny, tmp_path / "box.json")
+    run = tmp_path / "run"
+    line = fails(kppaf("train", "--dataset", tiny, "--split", "test", "--keypoints", ks, *TRAIN, "--out", run,
+                       "--train.max-steps", "6", "--train.checkpoint-every", "1", "--train.lr", "1e30",
+                       "--val-split", "", "--train.num-workers", "0"),
+                 "the loss is", "not finite", f"the last good checkpoint is kept: {run / 'checkpoint.pt'}")
+    c = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert 1 <= c["step"] < 6 and f"step {c['step'] + 1}:" in line
+    assert all(torch.isfinite(v).all() for v in c["state"]["model"].values() if v.is_floating_point())
+    logged = [strict_json(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
+    assert [d["step"] for d in logged] == list(range(1, c["step"] + 1))
+    nan_ckpt = broken_weights(run / "checkpoint.pt", tmp_path / "nan.pt", float("nan"))
+    run2 = tmp_path / "run2"
+    fails(kppaf("train", "--dataset", tiny, "--split", "test", "--init", nan_ckpt, "--out", run2,
+                "--train.batch-size", "2", "--train.max-steps", "2", "--val-split", "", "--train.num-workers", "0",
+                "--data.input-hw", "96", "128"), "step 1: the loss is nan", "no checkpoint was written")
+    assert not (run2 / "checkpoint.pt").exists()
+
+
+def test_predict_refuses_a_model_whose_maps_are_not_finite(tiny, tmp_path):
+    """A model giving inf PAFs wrote "score": Infinity into predict's JSON (not JSON); now it is refused,
+    naming the model, and nothing is written."""
+    inf_box = broken_weights(DEMO_BOX, tmp_path / "inf.pt", float("inf"), keys="stages.2.pafs.6.bias")  # the last stage's PAFs only
+    out = tmp_path / "p.json"
+    fails(kppaf("predict", first_rgb(tiny), "--checkpoint", inf_box, "--K", "600", "600", "320", "240", "--out", out),
+          "inf.pt", "PAFs hold", "NaN or infinite")
+    assert not out.exists()
+    fails(kppaf("eval", "--dataset", tiny, "--checkpoint", inf_box, "--no-vsd", "--out", tmp_path / "e"), "inf.pt")
+    assert kppaf("predict", first_rgb(tiny), "--checkpoint", DEMO_BOX, "--K", "600", "600", "320", "240", "--out",
+                 out).returncode == 0
+    strict_json(out.read_text())
