@@ -207,8 +207,9 @@ class PeakConfig:
 class GroupConfig:
     """Options of group; defaults follow the tensorboy OpenPose port and the paper."""
 
-    num_samples: int = _num(10, 2, None, integer=True)
-    """Points sampled on each candidate segment, end points included."""
+    num_samples: int = _num(10, 2, 1000, integer=True)
+    """Points sampled on each candidate segment, end points included (at most 1000: the samples of every
+    candidate pair are held at once)."""
     # PAF . direction of unit vectors lies in [-1, 1]; a sample must exceed the threshold, so 1 is out.
     sample_threshold: float = _num(0.05, -1.0, 1.0, hi_open=True)
     """A sample counts as supporting when its PAF . direction exceeds this."""

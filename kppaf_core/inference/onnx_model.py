@@ -27,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from kppaf_core.atomic import atomic_open
-from kppaf_core.config import STRIDE, DecodeConfig, from_dict, to_dict
+from kppaf_core.config import MAX_CLASSES, MAX_INPUT_SIDE, STRIDE, DecodeConfig, from_dict, to_dict
 from kppaf_core.inference.backend import LETTERBOX_FILL, default_threads, providers_for
 from kppaf_core.objects import keypoint_set as kps
 
@@ -124,8 +124,14 @@ def parse_metadata(text: str | None, where: str) -> OnnxModelInfo:
     if len(texts) != len(digests) or len(texts) != len(obj_ids) or not texts:
         raise ValueError(f"{where}: {len(texts)} keypoint sets, {len(digests)} digests and {len(obj_ids)} obj_ids "
                          "in its metadata: they should be as many, at least one")
-    if len(input_hw) != 2 or stride <= 0 or any(n <= 0 or n % stride for n in input_hw):
-        raise ValueError(f"{where}: input_hw {input_hw} and stride {stride}: expected (H, W) multiples of the stride")
+    # The limits a checkpoint's config has (config.py), so that a file cannot ask for more memory than a .pt.
+    if stride != STRIDE:
+        raise ValueError(f"{where}: stride {stride}: kppaf networks have stride {STRIDE}")
+    if len(input_hw) != 2 or any(n <= 0 or n % stride or n > MAX_INPUT_SIDE for n in input_hw):
+        raise ValueError(f"{where}: input_hw {list(input_hw)}: expected (H, W), multiples of the stride {stride} "
+                         f"up to {MAX_INPUT_SIDE}")
+    if len(obj_ids) > MAX_CLASSES:
+        raise ValueError(f"{where}: {len(obj_ids)} obj_ids: at most {MAX_CLASSES} objects in one network")
     sets = []
     for i, (t, d) in enumerate(zip(texts, digests)):
         if not isinstance(t, str) or hashlib.sha256(t.encode()).hexdigest() != d:
@@ -141,7 +147,30 @@ def parse_metadata(text: str | None, where: str) -> OnnxModelInfo:
 
 def read_info(session, where: str) -> OnnxModelInfo:
     """The checked metadata of an ONNX Runtime session's model."""
-    return parse_metadata(session.get_modelmeta().custom_metadata_map.get(METADATA_KEY), where)
+    try:
+        text = session.get_modelmeta().custom_metadata_map.get(METADATA_KEY)
+    except (UnicodeDecodeError, RuntimeError) as err:  # a damaged file: its metadata is not even text
+        raise ValueError(f"{where}: not a readable kppaf ONNX model: its metadata cannot be read ({err}); the "
+                         "file is damaged: export it again") from None
+    return parse_metadata(text, where)
+
+
+def check_outputs(info: OnnxModelInfo, heatmaps: np.ndarray, pafs: np.ndarray, hw: tuple[int, int],
+                  where: str) -> None:
+    """A ValueError naming ``where`` unless the maps are what ``info`` says for a batch-1 input of ``hw``:
+    ``heatmaps (1, sum K + 1, H/stride, W/stride)``, ``pafs (1, sum 2E, ...)`` float32, finite."""
+    map_hw = (hw[0] // info.stride, hw[1] // info.stride)
+    K = sum(len(ks.keypoints) for ks in info.keypoint_sets)
+    E = sum(len(ks.edges) for ks in info.keypoint_sets)
+    for name, got, want in (("heatmaps", heatmaps, (1, K + 1, *map_hw)), ("pafs", pafs, (1, 2 * E, *map_hw))):
+        shape = tuple(getattr(got, "shape", ()))
+        if shape != want:
+            raise ValueError(f"{where}: its graph gives {name} of shape {list(shape)} for an input of "
+                             f"{hw[0]}x{hw[1]}; its metadata ({len(info.keypoint_sets)} keypoint sets, "
+                             f"input_hw {list(info.input_hw)}) says {list(want)}: the graph and the metadata "
+                             "disagree (export the model again)")
+        if got.dtype != np.float32:
+            raise ValueError(f"{where}: its graph gives {name} of {got.dtype}, expected float32")
 
 
 def _last_stage(model):
@@ -346,10 +375,28 @@ class OnnxNetwork:
         self.device = device
         self.providers = self.session.get_providers()
         self._input, self._outputs = INPUT_NAME, list(OUTPUT_NAMES)
+        self._run_options = ort.RunOptions()
+        self._run_options.log_severity_level = 4  # a failing node's error is raised, not also logged in colour
+        self._probe()
+
+    def _probe(self) -> None:
+        """Run the graph once at its metadata's input size, now: a graph that does not fit its metadata
+        (other channel counts, H and W swapped, a node asking for more memory than there is) is refused at
+        load, naming the file, not at the first frame."""
+        hw = tuple(self.info.input_hw)
+        x = np.full((1, 3, *hw), LETTERBOX_FILL / 255.0, np.float32)  # a letterboxed empty image
+        try:
+            heatmaps, pafs = self.session.run(self._outputs, {self._input: x}, self._run_options)
+        except Exception as err:  # noqa: BLE001 - onnxruntime's errors share no public base class
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
+            raise ValueError(f"{self.path}: its graph fails on an input of {hw[0]}x{hw[1]}, the size its metadata "
+                             f"gives ({first})") from None
+        check_outputs(self.info, heatmaps, pafs, hw, str(self.path))
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"input should be (B, 3, H, W), got {x.shape}")
         self.info.check_input_hw(x.shape[2:], str(self.path))
-        heatmaps, pafs = self.session.run(self._outputs, {self._input: np.ascontiguousarray(x, np.float32)})
+        heatmaps, pafs = self.session.run(self._outputs, {self._input: np.ascontiguousarray(x, np.float32)},
+                                          self._run_options)
         return heatmaps, pafs

@@ -9,6 +9,7 @@ checkpoint holds only tensors and plain types.
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,10 +98,18 @@ def load(path: Path | str, *, map_location: str = "cpu") -> Checkpoint:
 def one_line(err: BaseException) -> str:
     """An error's message on one line: its first line, cut after the first sentence when that runs long
     (torch's unpickling errors run on for paragraphs)."""
-    first = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+    text = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", str(err)).strip()  # torch colours parts of its messages
+    first = text.splitlines()[0] if text else repr(err)
     if len(first) > 160 and ". " in first:
         first = first[: first.index(". ") + 1]
-    return first
+    reason = re.search(r"(?:WeightsUnpickler error:|Unsupported global:)\s*(\S[^\n]*)", text)
+    if reason is None:
+        return first
+    # torch's advice (load it unsafely, allowlist the global) is not for a file of unknown origin: the
+    # refusal's first sentence and what the unpickler refused, only.
+    said = reason.group(1).strip()
+    said = said[: said.index(". ") + 1] if ". " in said else said
+    return f"{first.split('. ')[0].rstrip('.')}: {said}"
 
 
 def _check_fields(path: Path, raw: dict) -> None:

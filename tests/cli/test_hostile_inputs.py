@@ -169,3 +169,112 @@ def test_predict_refuses_a_model_whose_maps_are_not_finite(tiny, tmp_path):
     assert kppaf("predict", first_rgb(tiny), "--checkpoint", DEMO_BOX, "--K", "600", "600", "320", "240", "--out",
                  out).returncode == 0
     strict_json(out.read_text())
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Item 3: ONNX models checked at load
+
+
+@pytest.fixture(scope="module")
+def box_onnx(tmp_path_factory) -> Path:
+    from kppaf_core.inference.onnx_model import export_onnx
+
+    return export_onnx(DEMO_BOX, tmp_path_factory.mktemp("onnx") / "box.onnx")[0]
+
+
+def tampered(src: Path, dst: Path, *, nodes=None, metadata=None) -> Path:
+    """A copy of the exported ``src`` with ``nodes(name) -> [NodeProto]`` put after each output (the graph's
+    own output renamed ``NAME_raw``; ``nodes`` must produce ``NAME`` from it), and/or the kppaf metadata
+    changed by ``metadata(dict)`` in place (its keypoint-set digests left as they are)."""
+    import onnx
+
+    model = onnx.load(str(src))
+    if nodes is not None:
+        for out in model.graph.output:
+            for node in model.graph.node:
+                node.output[:] = [f"{o}_raw" if o == out.name else o for o in node.output]
+            model.graph.node.extend(nodes(out.name))
+            out.type.tensor_type.ClearField("shape")
+    if metadata is not None:
+        (entry,) = [e for e in model.metadata_props if e.key == "kppaf"]
+        doc = json.loads(entry.value)
+        metadata(doc)
+        entry.value = json.dumps(doc)
+    onnx.save(model, str(dst))
+    return dst
+
+
+def test_onnx_models_that_do_not_fit_their_metadata_are_refused_at_load_naming_the_file(box_onnx, tiny, tmp_path):
+    """A graph whose outputs had the wrong channel count started kppaf inspect (then 500s) and stopped predict
+    and eval without naming the file; H and W swapped gave exit 0 and garbage poses; unbounded metadata ended
+    in memory errors with tracebacks. Each is now refused when the file loads, exit 2, naming it."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    def sliced(name):  # the first 4 channels only
+        consts = [helper.make_node("Constant", [], [f"{name}_{k}"], value=helper.make_tensor(
+            f"{name}_{k}_v", TensorProto.INT64, [1], [v])) for k, v in (("s", 0), ("e", 4), ("a", 1))]
+        return consts + [helper.make_node("Slice", [f"{name}_raw", f"{name}_s", f"{name}_e", f"{name}_a"], [name])]
+
+    def swapped(name):
+        return [helper.make_node("Transpose", [f"{name}_raw"], [name], perm=[0, 1, 3, 2])]
+
+    def bomb(name):  # a tensor of 1e15 floats (4 PB), added to the maps as 0
+        shape = helper.make_node("Constant", [], [f"{name}_shape"], value=helper.make_tensor(
+            f"{name}_shape_v", TensorProto.INT64, [1], [10**15]))
+        big = helper.make_node("ConstantOfShape", [f"{name}_shape"], [f"{name}_big"])
+        total = helper.make_node("ReduceSum", [f"{name}_big"], [f"{name}_sum"], keepdims=0)
+        return [shape, big, total, helper.make_node("Add", [f"{name}_raw", f"{name}_sum"], [name])]
+
+    def meta(path, key, value):
+        def edit(doc):
+            *outer, last = key
+            for k in outer:
+                doc = doc[k]
+            doc[last] = value
+        return lambda d: edit(d)
+
+    cases = {
+        "channels.onnx": (dict(nodes=sliced), "gives heatmaps of shape [1, 4, 30, 40]"),
+        "swapped.onnx": (dict(nodes=swapped), "gives heatmaps of shape [1, 9, 40, 30]"),
+        "bomb.onnx": (dict(nodes=bomb), "its graph fails on an input of 240x320"),
+        "samples.onnx": (dict(metadata=meta(None, ("decode", "group", "num_samples"), 10**9)), "num_samples"),
+        "hw8000.onnx": (dict(metadata=meta(None, ("input_hw",), [8000, 8000])), "input_hw [8000, 8000]"),
+        "hw80000.onnx": (dict(metadata=meta(None, ("input_hw",), [80000])), "input_hw [80000]"),
+    }
+    image = first_rgb(tiny)
+    for name, (how, said) in cases.items():
+        bad = tampered(box_onnx, tmp_path / name, **how)
+        fails(kppaf("predict", image, "--checkpoint", bad, "--K", "600", "600", "320", "240"), bad, said)
+        if name in ("channels.onnx", "swapped.onnx"):
+            fails(kppaf("eval", "--dataset", tiny, "--checkpoint", bad, "--no-vsd", "--out", tmp_path / "e"), bad, said)
+            from kppaf_web.api import create_app
+
+            with pytest.raises(ValueError, match=re.escape(str(bad))):
+                create_app(tiny, checkpoints=[bad], splits=["test"])
+    # One byte of the metadata flipped: ONNX Runtime's "'utf-8' codec can't decode byte 0xc7" named no file.
+    data = bytearray(box_onnx.read_bytes())
+    data[data.find(b'"format": "kppaf-onnx"') + 1] = 0xC7
+    flipped = tmp_path / "flipped.onnx"
+    flipped.write_bytes(bytes(data))
+    fails(kppaf("predict", image, "--checkpoint", flipped, "--K", "600", "600", "320", "240"), flipped,
+          "metadata cannot be read")
+    assert onnx.load(str(box_onnx)) is not None  # the fixture itself is untouched and still loads
+    assert kppaf("predict", image, "--checkpoint", box_onnx, "--K", "600", "600", "320", "240", "--out",
+                 tmp_path / "ok.json").returncode == 0
+
+
+def test_a_pickle_payload_is_refused_in_one_plain_line_saying_what_was_refused(tmp_path):
+    """torch's refusal ran on for paragraphs, advising to load the file unsafely, with ANSI colour codes."""
+    import pickle
+
+    class Payload:
+        def __reduce__(self):
+            return (print, ("ran",))
+
+    for protocol in (2, 4):
+        evil = tmp_path / f"evil{protocol}.pt"
+        evil.write_bytes(pickle.dumps({"state": Payload()}, protocol=protocol))
+        line = fails(kppaf("eval", "--dataset", tmp_path, "--checkpoint", evil), evil, "not a readable kppaf checkpoint",
+                     "Weights only load failed: ")
+        assert "weights_only" not in line and "trust" not in line and "ran" not in line.split(": ", 1)[0]
