@@ -28,7 +28,7 @@ from typing import Any, Literal, Mapping
 
 __all__ = [
     "STRIDE", "MAX_KEYPOINTS", "MAX_EDGES", "MAX_CLASSES", "MAX_INPUT_SIDE", "MAX_COORD_MM",
-    "MAX_IMAGE_SIDE",
+    "MAX_IMAGE_SIDE", "MAX_TRANSLATION_MM", "MAX_RESULTS_CSV_BYTES", "MAX_RESULTS_ROWS",
     "Range", "field_range", "to_dict", "from_dict",
     "PeakConfig", "GroupConfig", "PnPConfig", "DecodeConfig",
     "LabelConfig", "ModelConfig", "DataConfig", "TrainConfig", "RunConfig", "SynthConfig",
@@ -54,6 +54,14 @@ MAX_INPUT_SIDE = 4096
 """Network input height or width, pixels."""
 MAX_COORD_MM = 100_000.0
 """Largest absolute keypoint or symmetry-axis coordinate, mm (100 m: no object is larger)."""
+MAX_TRANSLATION_MM = 1e7
+"""Largest absolute coordinate of a pose's translation read from a file (ground truth, results CSVs), mm:
+10 km, farther than any object a camera sees; a larger number is a broken file, not a pose."""
+MAX_RESULTS_CSV_BYTES = 64 * 2**20
+"""Largest results CSV ``kppaf eval`` and ``kppaf inspect`` read (64 MiB, about 200,000 rows at full
+precision); checked before reading, and counted while a stream without a size (a pipe) is read."""
+MAX_RESULTS_ROWS = 200_000
+"""Rows of a results CSV, at most (BOP's seven core test sets have about 20,000 targets in all)."""
 MAX_IMAGE_SIDE = 8192
 """Width or height of an image file kppaf reads (a frame's colour, depth, mask or label image, predict's
 image), pixels, checked on the file's header before decoding: a 748 KB PNG can claim 16000x16000."""

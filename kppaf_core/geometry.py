@@ -18,6 +18,7 @@ import numpy as np
 __all__ = [
     "BOX_EDGES",
     "apply_affine",
+    "are_rotations",
     "box_corners",
     "cell_centre_px",
     "cell_to_px_affine",
@@ -28,6 +29,7 @@ __all__ = [
     "project_cam",
     "px_to_cell",
     "rigid",
+    "rotation_problem",
     "view_sphere",
 ]
 
@@ -41,6 +43,35 @@ def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T[:3, :3] = R
     T[:3, 3] = np.asarray(t).reshape(3)
     return T
+
+
+ROTATION_TOL = 1e-4
+"""Largest ``|R^T R - I|`` of a rotation read from a file: BOP files store about 6 decimals (a deviation of
+about 1e-6); the metrics (ADD-S inverts R by transposing it) hold estimates to the same bound."""
+
+
+def are_rotations(R: np.ndarray) -> np.ndarray:
+    """``(...)`` bool of ``R (..., 3, 3)``: each finite, orthonormal to ``ROTATION_TOL``, determinant +1."""
+    R = np.asarray(R, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):  # entries of 1e300: an infinite deviation
+        dev = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max(axis=(-2, -1))
+        return np.isfinite(R).all(axis=(-2, -1)) & (dev <= ROTATION_TOL) & (np.linalg.det(R) > 0)
+
+
+def rotation_problem(R: np.ndarray) -> str | None:
+    """None when ``R (3, 3)`` is a rotation (:func:`are_rotations`); else what is wrong with it, in words."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3):
+        return f"expected a 3x3 matrix, got shape {R.shape}"
+    if not np.isfinite(R).all():
+        return "not finite"
+    if are_rotations(R):
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        dev = float(np.abs(R.T @ R - np.eye(3)).max())
+    if not dev <= ROTATION_TOL:
+        return f"not a rotation (|R^T R - I| = {dev:.3g} > {ROTATION_TOL:g})"
+    return "not a rotation (a reflection: determinant -1)"
 
 
 # --- the pinhole projection ---------------------------------------------------------------------------------

@@ -41,9 +41,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from kppaf_core.atomic import atomic_write_text
-from kppaf_core.config import MAX_IMAGE_SIDE
+from kppaf_core.config import MAX_IMAGE_SIDE, MAX_RESULTS_CSV_BYTES, MAX_RESULTS_ROWS, MAX_TRANSLATION_MM
 from kppaf_core.data.frame_index import FrameIndex
-from kppaf_core.geometry import rigid
+from kppaf_core.geometry import are_rotations, rigid, rotation_problem
 
 if TYPE_CHECKING:
     from kppaf_core.objects.symmetry import ContinuousSymmetry
@@ -61,7 +61,9 @@ __all__ = [
     "PoseResult",
     "SplitSummary",
     "Target",
+    "check_pinhole",
     "image_size",
+    "pose_problem",
     "read_image",
     "read_results_csv",
     "results_csv_name",
@@ -265,7 +267,7 @@ class Frame:
     ``K``: (3, 3) float64 intrinsics in pixels. ``depth_scale``: mm per depth-png unit (None if unknown).
     ``split``: the BOP split (or the YCB-Video image set). ``T_cam_world``: (4, 4) mm, from BOP's optional
     ``cam_R_w2c`` / ``cam_t_w2c``, else None. ``instances`` may be filtered (e.g. by object): each keeps its
-    ``gt_id``.
+    ``gt_id``. ``layout``: the dataset's, ``bop`` or ``ycbv`` (YCB-Video's original release), for messages.
     """
 
     split: str
@@ -277,6 +279,7 @@ class Frame:
     depth_path: Path | None
     instances: tuple[Instance, ...] = ()
     T_cam_world: np.ndarray | None = field(default=None)
+    layout: str = "bop"
 
     def __post_init__(self) -> None:
         _set(self, "K", _as_array(self.K, (3, 3), "K"))
@@ -294,6 +297,8 @@ class Frame:
         _set(self, "instances", instances)
 
     def _where(self) -> str:
+        if self.layout == "ycbv":
+            return f"video {self.scene_id:04d} frame {self.im_id:06d}"
         return f"split {self.split!r} scene {self.scene_id} image {self.im_id}"
 
     def instance(self, gt_id: int) -> Instance:
@@ -308,6 +313,8 @@ class Frame:
     def load_rgb(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB. Gray images are repeated into 3 channels; 16-bit images scaled to 8 bit."""
         if self.rgb_path is None:
+            if self.layout == "ycbv":
+                raise DatasetError(f"{self._where()}: no {self.im_id:06d}-color.png beside its -meta.mat")
             raise DatasetError(f"{self._where()}: no rgb/ or gray/ image in the dataset")
         img = read_image(self.rgb_path)
         if img.dtype == np.uint16:
@@ -346,7 +353,7 @@ class Frame:
         inst = self.instance(gt_id)
         if inst.mask_visib_path is None:
             raise DatasetError(f"{self._where()} gt_id {gt_id}: no mask_visib file in the dataset")
-        return _load_mask(inst.mask_visib_path, inst.mask_label)
+        return self._mask(inst.mask_visib_path, inst.mask_label)
 
     def load_mask(self, gt_id: int) -> np.ndarray:
         """(H, W) bool: all pixels of instance ``gt_id``, occluded ones included (BOP's ``mask/``)."""
@@ -356,7 +363,17 @@ class Frame:
                 f"{self._where()} gt_id {gt_id}: no full (amodal) mask file in the dataset"
                 " (use load_mask_visib for the visible part)"
             )
-        return _load_mask(inst.mask_path, inst.mask_label)
+        return self._mask(inst.mask_path, inst.mask_label)
+
+    def _mask(self, path: Path, label: int | None) -> np.ndarray:
+        """A mask (or a label image's pixels of ``label``), of the colour image's size."""
+        mask = _load_mask(path, label)
+        if self.rgb_path is not None:
+            w, h = image_size(self.rgb_path)
+            if mask.shape != (h, w):
+                raise DatasetError(f"{path}: mask of {mask.shape[1]}x{mask.shape[0]} px, but the colour image "
+                                   f"{self.rgb_path} is {w}x{h} px ({self._where()})")
+        return mask
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -432,7 +449,7 @@ def image_size(path: Path | str) -> tuple[int, int]:
             raise ImageTooLarge(f"{path}: an image larger than {MAX_IMAGE_SIDE} px a side ({e}); "
                                 "kppaf reads images up to that size") from None
         except (OSError, ValueError) as e:  # PIL's UnidentifiedImageError is an OSError
-            raise DatasetError(f"{path}: not a readable image ({e})") from None
+            raise DatasetError(f"{path}: cannot decode image ({e})") from None
     w, h = (int(v) for v in size)
     if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE:
         raise ImageTooLarge(f"{path}: image of {w}x{h} px, larger than kppaf reads ({MAX_IMAGE_SIDE} px a side): "
@@ -455,6 +472,9 @@ def read_image(path: Path | str, flags: int | None = None) -> np.ndarray:
 
 def _load_mask(path: Path, label: int | None) -> np.ndarray:
     img = read_image(path)
+    if img.ndim == 3 and label is not None:  # a label image of class ids has one channel
+        raise DatasetError(f"{path}: a label image of {img.shape[2]} channels; expected one channel of class "
+                           "ids (a colour rendering of the labels is not one)")
     if img.ndim == 3:
         img = img[:, :, 0]
     return img == label if label is not None else img > 0
@@ -1125,9 +1145,7 @@ class BopDataset:
                 return None
         cam = _mapping(cameras[key], cam_path, repr(key))
         K = _numbers(_require(cam, "cam_K", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_K").reshape(3, 3)
-        if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0):
-            raise _fail(cam_path, f"{key!r}.cam_K", f"not a pinhole camera matrix ({K.reshape(-1).tolist()}): "
-                        "fx and fy must be positive and the last row 0 0 1")
+        check_pinhole(K, cam_path, f"{key!r}.cam_K")
         scale = default_scale
         if "depth_scale" in cam:
             scale = _number(cam["depth_scale"], cam_path, f"{key!r}.depth_scale")
@@ -1137,6 +1155,9 @@ class BopDataset:
         if "cam_R_w2c" in cam or "cam_t_w2c" in cam:
             R = _numbers(_require(cam, "cam_R_w2c", cam_path, repr(key)), 9, cam_path, f"{key!r}.cam_R_w2c")
             t = _numbers(_require(cam, "cam_t_w2c", cam_path, repr(key)), 3, cam_path, f"{key!r}.cam_t_w2c")
+            bad = pose_problem(R.reshape(3, 3), t)
+            if bad is not None:
+                raise _fail(cam_path, f"{key!r}.cam_{bad[0]}_w2c", bad[1])
             T_cam_world = rigid(R.reshape(3, 3), t)
         stem = f"{im_id:06d}"
         return Frame(
@@ -1188,6 +1209,9 @@ class BopDataset:
                 continue
             R = _numbers(_require(gt, "cam_R_m2c", gt_path, f), 9, gt_path, f"{f}.cam_R_m2c").reshape(3, 3)
             t = _numbers(_require(gt, "cam_t_m2c", gt_path, f), 3, gt_path, f"{f}.cam_t_m2c")
+            bad = pose_problem(R, t)
+            if bad is not None:
+                raise _fail(gt_path, f"{f}.cam_{bad[0]}_m2c", bad[1])
             extra: dict[str, Any] = {}
             if info_list is not None:
                 info = _mapping(info_list[gt_id], info_path, f)
@@ -1301,6 +1325,17 @@ class PoseResult:
             raise ValueError(f"time_s: expected seconds >= 0 or -1 (unknown), got {self.time_s!r}")
         _set(self, "time_s", time_s)
 
+    @classmethod
+    def _checked(cls, scene_id: int, im_id: int, obj_id: int, score: float, R: np.ndarray, t_mm: np.ndarray,
+                 time_s: float) -> "PoseResult":
+        """A row ``read_results_csv`` has checked already (a chunk at a time): built without checking it
+        again. ``R`` and ``t_mm`` are read-only float64 arrays."""
+        row = object.__new__(cls)
+        for name, value in (("scene_id", scene_id), ("im_id", im_id), ("obj_id", obj_id), ("score", score),
+                            ("R", R), ("t_mm", t_mm), ("time_s", time_s)):
+            object.__setattr__(row, name, value)
+        return row
+
     @property
     def T_cam_obj(self) -> np.ndarray:
         """(4, 4) float64, translation in mm."""
@@ -1377,44 +1412,169 @@ def _csv_numbers(text: str, n: int, where: str) -> np.ndarray:
     return values
 
 
+def check_pinhole(K: np.ndarray, where: Path | str, field_: str) -> None:
+    """A ``DatasetError`` naming the file and field unless ``K (3, 3)`` is a pinhole camera matrix: fx and
+    fy positive, no shear term below the diagonal, the last row 0 0 1 (an all-zero matrix is none)."""
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0):
+        raise _fail(where, field_, f"not a pinhole camera matrix ({K.reshape(-1).tolist()}): fx and fy must be "
+                    "positive and the last row 0 0 1")
+
+
+def pose_problem(R: np.ndarray, t: np.ndarray) -> tuple[str, str] | None:
+    """``(field, what is wrong)`` of a pose read from a file (``"R"`` or ``"t"``), None when it is one: R a
+    rotation, t finite and within ``config.MAX_TRANSLATION_MM``. Ground truth and results CSVs alike."""
+    said = rotation_problem(R)
+    if said is not None:
+        return "R", said
+    if not (np.isfinite(t).all() and np.abs(t).max() <= MAX_TRANSLATION_MM):
+        return "t", f"expected finite coordinates within {MAX_TRANSLATION_MM:g} mm, got {np.asarray(t).tolist()}"
+    return None
+
+
+_CSV_LINE_MAX = 4096  # characters of one row (one at full precision has about 300)
+_CSV_CHUNK = 4096  # rows whose numbers are parsed and checked at once
+_ID_DIGITS = 18  # an id of more digits is no id (and Python refuses to parse 4300 and more)
+
+
 def read_results_csv(path: str | os.PathLike[str], *, obj_ids: Iterable[int] | None = None) -> list[PoseResult]:
     """Read a BOP results CSV. Errors name the file, the line number (1 = header) and the column.
 
     ``obj_ids``: when given, the objects the rows may name (e.g. those the dataset has models of); a row of
     another object is an error at its line, as a results file of another dataset would be.
+
+    The file is read as a stream, each line checked as it is read (a bad line is reported without reading
+    the rest): a file larger than ``config.MAX_RESULTS_CSV_BYTES`` is refused before reading, and a stream
+    (a pipe, ``/dev/zero``) when it reaches that size, a line longer than 4096 characters or the
+    ``config.MAX_RESULTS_ROWS``-th row and one more. ``R`` must be a rotation, ``t`` finite and within
+    ``config.MAX_TRANSLATION_MM``.
     """
     path = Path(path)
     known = None if obj_ids is None else frozenset(int(o) for o in obj_ids)
-    text = _read_text(path, "utf-8-sig")
-    lines = text.splitlines()
-    if not lines or lines[0].strip().replace(" ", "") != RESULTS_CSV_HEADER:
-        got = lines[0] if lines else ""
-        raise DatasetError(f"{path}: line 1: expected the header {RESULTS_CSV_HEADER!r}, got {got!r}")
-    results = []
-    for lineno, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        cols = line.split(",")
-        if len(cols) != len(_CSV_COLUMNS):
-            raise DatasetError(f"{path}: line {lineno}: expected {len(_CSV_COLUMNS)} columns, got {len(cols)}")
-
-        where = [f"{path}: line {lineno}, column {i + 1} ({name})" for i, name in enumerate(_CSV_COLUMNS)]
-        ids = []
-        for i in range(3):
-            s = cols[i].strip()
-            if not s.isdigit():
-                raise DatasetError(f"{where[i]}: expected a non-negative integer, got {cols[i]!r}")
-            ids.append(int(s))
-        if known is not None and ids[2] not in known:
-            raise DatasetError(f"{where[2]}: the dataset has no model for obj_id {ids[2]} (its objects: "
-                               f"{sorted(known)})")
-        score = _csv_numbers(cols[3], 1, where[3])[0]
-        R = _csv_numbers(cols[4], 9, where[4]).reshape(3, 3)
-        t = _csv_numbers(cols[5], 3, where[5])
-        time_s = _csv_numbers(cols[6], 1, where[6])[0]
-        if not (time_s >= 0 or time_s == -1):
-            raise DatasetError(f"{where[6]}: expected seconds >= 0 or -1 (unknown), got {cols[6]!r}")
-        results.append(PoseResult(ids[0], ids[1], ids[2], float(score), R, t, float(time_s)))
+    try:
+        st = os.stat(path)
+        f = open(path, encoding="utf-8-sig", newline="")
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: file not found") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read: {e}") from e
+    limit_mib = MAX_RESULTS_CSV_BYTES / 2**20
+    if st.st_size > MAX_RESULTS_CSV_BYTES:
+        f.close()
+        raise DatasetError(f"{path}: {st.st_size / 2**20:.0f} MiB, larger than kppaf reads as a results CSV "
+                           f"({limit_mib:.0f} MiB, about {MAX_RESULTS_ROWS:,} rows): split it by scene")
+    results: list[PoseResult] = []
+    chunk: list = []  # rows read, their numbers not yet parsed
+    read = rows = 0
+    with f:
+        lineno = 0
+        while True:
+            try:
+                line = f.readline(_CSV_LINE_MAX + 1)
+            except UnicodeDecodeError as e:
+                raise DatasetError(f"{path}: line {lineno + 1}: not UTF-8 text ({e.reason})") from None
+            if not line:
+                break
+            lineno += 1
+            read += len(line)
+            if len(line) > _CSV_LINE_MAX:
+                raise DatasetError(f"{path}: line {lineno}: longer than {_CSV_LINE_MAX} characters: not a results "
+                                   "CSV row")
+            if read > MAX_RESULTS_CSV_BYTES:
+                raise DatasetError(f"{path}: line {lineno}: more than {limit_mib:.0f} MiB, larger than kppaf reads "
+                                   "as a results CSV: split it by scene")
+            line = line.rstrip("\r\n")
+            if lineno == 1:
+                if line.strip().replace(" ", "") != RESULTS_CSV_HEADER:
+                    raise DatasetError(f"{path}: line 1: expected the header {RESULTS_CSV_HEADER!r}, got {line!r}")
+                continue
+            if not line.strip():
+                continue
+            if rows + len(chunk) >= MAX_RESULTS_ROWS:
+                raise DatasetError(f"{path}: line {lineno}: more than {MAX_RESULTS_ROWS:,} rows, more than kppaf "
+                                   "reads in one results CSV: split it by scene")
+            chunk.append(_csv_split(line, path, lineno, known))
+            if len(chunk) >= _CSV_CHUNK:
+                results.extend(_csv_rows(chunk, path, known))
+                rows += len(chunk)
+                chunk = []
+    if lineno == 0:
+        raise DatasetError(f"{path}: line 1: expected the header {RESULTS_CSV_HEADER!r}, got ''")
+    results.extend(_csv_rows(chunk, path, known))
     return results
+
+
+def _csv_split(line: str, path: Path, lineno: int, known: frozenset[int] | None) -> tuple[int, str, list[int],
+                                                                                          list[str]]:
+    """``(lineno, line, ids, the 14 number texts)`` of a row whose columns and ids are checked (the numbers
+    are parsed a chunk at a time, by :func:`_csv_rows`)."""
+    cols = line.split(",")
+    if len(cols) != len(_CSV_COLUMNS):
+        raise DatasetError(f"{path}: line {lineno}: expected {len(_CSV_COLUMNS)} columns, got {len(cols)}")
+    ids = []
+    for i in range(3):
+        s = cols[i].strip()
+        if not (s.isascii() and s.isdigit() and len(s) <= _ID_DIGITS):
+            shown = cols[i] if len(cols[i]) <= 40 else f"{cols[i][:20]}... ({len(cols[i])} characters)"
+            raise DatasetError(f"{path}: line {lineno}, column {i + 1} ({_CSV_COLUMNS[i]}): expected a "
+                               f"non-negative integer, got {shown!r}")
+        ids.append(int(s))
+    if known is not None and ids[2] not in known:
+        raise DatasetError(f"{path}: line {lineno}, column 3 (obj_id): the dataset has no model for obj_id "
+                           f"{ids[2]} (its objects: {sorted(known)})")
+    numbers = " ".join(cols[3:]).split()
+    if len(numbers) != 14:  # 1 score, 9 R, 3 t, 1 time: the row's own check names the column
+        _csv_row(line, path, lineno, known)
+    return lineno, line, ids, numbers
+
+
+def _csv_rows(chunk: list, path: Path, known: frozenset[int] | None) -> list[PoseResult]:
+    """The rows of a chunk of ``_csv_split``'s, their numbers parsed and checked at once; the first bad row
+    is checked again on its own (``_csv_row``), which names its line and column."""
+    if not chunk:
+        return []
+    try:
+        V = np.array([n for _, _, _, numbers in chunk for n in numbers], dtype=np.float64).reshape(-1, 14)
+        good = np.isfinite(V).all(axis=1)
+    except ValueError:  # a text that is no number
+        good = np.zeros(len(chunk), bool)
+        V = np.zeros((len(chunk), 14))
+    R, t, time_s = V[:, 1:10].reshape(-1, 3, 3), V[:, 10:13], V[:, 13]
+    good &= are_rotations(R) & (np.abs(t).max(axis=1) <= MAX_TRANSLATION_MM) & ((time_s >= 0) | (time_s == -1))
+    for i in np.flatnonzero(~good):  # the first bad row raises, naming its line and column
+        lineno, line, _, _ = chunk[int(i)]
+        _csv_row(line, path, lineno, known)
+    R.setflags(write=False)
+    t = t.copy()
+    t.setflags(write=False)
+    return [PoseResult._checked(*ids, float(V[i, 0]), R[i], t[i], float(time_s[i]))
+            for i, (_, _, ids, _) in enumerate(chunk)]
+
+
+def _csv_row(line: str, path: Path, lineno: int, known: frozenset[int] | None) -> PoseResult:
+    """One row of a results CSV, checked; errors name the file, the line and the column."""
+    cols = line.split(",")
+    if len(cols) != len(_CSV_COLUMNS):
+        raise DatasetError(f"{path}: line {lineno}: expected {len(_CSV_COLUMNS)} columns, got {len(cols)}")
+    where = [f"{path}: line {lineno}, column {i + 1} ({name})" for i, name in enumerate(_CSV_COLUMNS)]
+    ids = []
+    for i in range(3):
+        s = cols[i].strip()
+        if not (s.isascii() and s.isdigit() and len(s) <= _ID_DIGITS):
+            shown = cols[i] if len(cols[i]) <= 40 else f"{cols[i][:20]}... ({len(cols[i])} characters)"
+            raise DatasetError(f"{where[i]}: expected a non-negative integer, got {shown!r}")
+        ids.append(int(s))
+    if known is not None and ids[2] not in known:
+        raise DatasetError(f"{where[2]}: the dataset has no model for obj_id {ids[2]} (its objects: "
+                           f"{sorted(known)})")
+    score = _csv_numbers(cols[3], 1, where[3])[0]
+    R = _csv_numbers(cols[4], 9, where[4]).reshape(3, 3)
+    t = _csv_numbers(cols[5], 3, where[5])
+    bad = pose_problem(R, t)
+    if bad is not None:
+        raise DatasetError(f"{where[4 if bad[0] == 'R' else 5]}: {bad[1]}")
+    time_s = _csv_numbers(cols[6], 1, where[6])[0]
+    if not (time_s >= 0 or time_s == -1):
+        raise DatasetError(f"{where[6]}: expected seconds >= 0 or -1 (unknown), got {cols[6]!r}")
+    return PoseResult(ids[0], ids[1], ids[2], float(score), R, t, float(time_s))
 
 

@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from kppaf_core.data.bop import DatasetError, DatasetSummary, Frame, Instance, SplitSummary
+from kppaf_core.data.bop import (DatasetError, DatasetSummary, Frame, Instance, SplitSummary, check_pinhole,
+                                 pose_problem)
 
 __all__ = ["ALL_FRAMES", "MODEL_FRAME_WARNING", "YCBV_CLASS_NAMES", "YcbVideoDataset"]
 
@@ -258,10 +259,17 @@ class YcbVideoDataset:
         K = _array(meta, "intrinsic_matrix", meta_path)
         if K.shape != (3, 3):
             raise DatasetError(f"{meta_path}: intrinsic_matrix: expected shape (3, 3), got {K.shape}")
+        check_pinhole(K, meta_path, "intrinsic_matrix")  # the same rule as BOP's cam_K
         factor = _array(meta, "factor_depth", meta_path).ravel()
         if factor.shape != (1,) or factor[0] <= 0:
             raise DatasetError(f"{meta_path}: factor_depth: expected one positive number, got {factor.tolist()}")
 
+        for i in range(poses.shape[2]):  # the same rule as BOP's cam_R_m2c / cam_t_m2c
+            bad = pose_problem(poses[:, :3, i], poses[:, 3, i] * 1000.0)
+            if bad is not None:
+                field_ = f"poses[:, :3, {i}]" if bad[0] == "R" else f"poses[:, 3, {i}]"
+                raise DatasetError(f"{meta_path}: {field_} ({'R' if bad[0] == 'R' else 't'} of cls_indexes "
+                                   f"{int(cls[i])}): {bad[1]}")
         label_path = stem.with_name(stem.name + "-label.png")
         label = label_path if label_path.is_file() else None
         instances = tuple(
@@ -286,6 +294,7 @@ class YcbVideoDataset:
             rgb_path=color if color.is_file() else None,
             depth_path=depth if depth.is_file() else None,
             instances=instances,
+            layout="ycbv",
         )
 
     def summary(self, image_set: str | None = None) -> DatasetSummary:

@@ -292,10 +292,14 @@ def train(cfg: RunConfig, keypoint_sets: Sequence[kps.KeypointSet], out_dir: Pat
         return _train(cfg, list(keypoint_sets), out_dir, device, resume, progress, di, open_dataset, OpenPoseNet,
                       DataLoader)
     except BaseException:
-        if created:  # a refused run leaves no empty --out folder behind
+        if created and di.is_main and not (out_dir / ckpt.CHECKPOINT_NAME).exists():
+            # A run refused (or stopped) before its first checkpoint leaves no --out folder behind: only
+            # what it wrote itself is removed, and the folder when that leaves it empty.
+            for name in ("config.json", "log.jsonl", *(p.name for p in out_dir.glob("rank*.json"))):
+                (out_dir / name).unlink(missing_ok=True)
             try:
                 out_dir.rmdir()
-            except OSError:  # not empty (a checkpoint, config.json): kept
+            except OSError:  # something else is in it: kept
                 pass
         raise
     finally:

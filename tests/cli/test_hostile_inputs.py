@@ -278,3 +278,140 @@ def test_a_pickle_payload_is_refused_in_one_plain_line_saying_what_was_refused(t
         line = fails(kppaf("eval", "--dataset", tmp_path, "--checkpoint", evil), evil, "not a readable kppaf checkpoint",
                      "Weights only load failed: ")
         assert "weights_only" not in line and "trust" not in line and "ran" not in line.split(": ", 1)[0]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Item 4: results CSVs bounded, every row checked as it is read
+
+
+def gt_csv(root: Path, path: Path) -> Path:
+    from kppaf_core.data.bop import PoseResult, write_results_csv
+    from kppaf_core.data.layout import open_dataset
+
+    ds = open_dataset(root)
+    return write_results_csv(path, [PoseResult(f.scene_id, f.im_id, g.obj_id, 1.0, g.R_cam_obj, g.t_cam_obj_mm, 0.05)
+                                    for f in ds.frames(ds.default_split) for g in f.instances])
+
+
+def test_results_csvs_are_bounded_and_each_bad_row_named_by_its_line(tiny, tmp_path, capsys):
+    """eval --results /dev/zero grew to 5.4 GB and ended in MemoryError; a 1e6-row file took 4.5 min and
+    2.2 GB; R_zero, R_notrot, R_1e300 passed the reader; ids such as '²' or of 5000 digits got Python's
+    message. Each is now refused with exit 2, naming the file and the line (and column)."""
+    import time
+
+    from kppaf_core.cli.main import main
+    from kppaf_core.config import MAX_RESULTS_CSV_BYTES, MAX_RESULTS_ROWS
+
+    def err(results) -> str:
+        assert main(["eval", "--dataset", str(tiny), "--results", str(results), "--no-vsd",
+                     "--out", str(tmp_path / "out")]) == 2
+        return capsys.readouterr().err
+
+    t0 = time.perf_counter()
+    assert "/dev/zero: line 1: longer than 4096 characters" in err("/dev/zero")
+    assert time.perf_counter() - t0 < 30  # refused at once, not after reading gigabytes
+    gt = gt_csv(tiny, tmp_path / "gt.csv")
+    header, first, *rest = gt.read_text().splitlines()
+    cols = first.split(",")
+
+    def row(**changes) -> str:
+        c = dict(zip(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"), cols))
+        c.update(changes)
+        return ",".join(c.values())
+
+    bad = {
+        "R_zero": (row(R=" ".join(["0"] * 9)), "column 5 (R): not a rotation"),
+        "R_notrot": (row(R="1 0 0 0 2 0 0 0 1"), "column 5 (R): not a rotation"),
+        "R_reflect": (row(R="1 0 0 0 1 0 0 0 -1"), "column 5 (R): not a rotation (a reflection"),
+        "R_1e300": (row(R=" ".join(["1e300"] * 9)), "column 5 (R): not a rotation"),
+        "t_1e300": (row(t="0 0 1e300"), "column 6 (t): expected finite coordinates within 1e+07 mm"),
+        "id_super": (row(im_id="²"), "column 2 (im_id): expected a non-negative integer, got '²'"),
+        "id_2000": (row(scene_id="9" * 2000), "column 1 (scene_id): expected a non-negative integer, got '99999"),
+    }
+    for name, (line, said) in bad.items():
+        path = tmp_path / f"{name}.csv"
+        path.write_text("\n".join([header, *rest[:2], line, *rest[2:]]) + "\n", encoding="utf-8")
+        assert f"{path}: line 4, {said}" in err(path), name
+    big = tmp_path / "big.csv"
+    with open(big, "w") as f:
+        f.write(header + "\n")
+        f.truncate(MAX_RESULTS_CSV_BYTES + 1)  # refused by its size before a line is read
+    assert f"{big}: 64 MiB, larger than kppaf reads as a results CSV" in err(big)
+    many = tmp_path / "many.csv"
+    many.write_text(header + "\n" + (first + "\n") * (MAX_RESULTS_ROWS + 1))
+    t0 = time.perf_counter()
+    assert f"{many}: line {MAX_RESULTS_ROWS + 2}: more than {MAX_RESULTS_ROWS:,} rows" in err(many)
+    assert time.perf_counter() - t0 < 60
+    # kppaf inspect --results answered 500 on a frame whose estimate was no rotation: refused when it starts.
+    from kppaf_web.api import create_app
+
+    with pytest.raises(ValueError, match=re.escape(f"{tmp_path / 'R_notrot.csv'}: line 4, column 5 (R)")):
+        create_app(tiny, results=tmp_path / "R_notrot.csv", splits=["test"])
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Item 6: one reader of each frame, the same checks for every command
+
+
+def test_ground_truth_that_is_no_pose_is_refused_by_every_command_naming_file_and_field(tiny, tmp_path):
+    """Poses that are not rotations were refused by eval (without the file) but accepted by inspect and
+    train: the reader now refuses them for every command, naming scene_gt.json and the field."""
+    import httpx
+
+    from kppaf_web.api import create_app
+    from kppaf_web.server import ServerThread
+
+    gt_path = tiny / "test" / "000001" / "scene_gt.json"
+    table = json.loads(gt_path.read_text())
+    table["1"][0]["cam_R_m2c"] = [1, 0, 0, 0, 2, 0, 0, 0, 1]
+    gt_path.write_text(json.dumps(table))
+    field = "'1'[0].cam_R_m2c: not a rotation"
+    fails(kppaf("eval", "--dataset", tiny, "--checkpoint", DEMO_BOX, "--no-vsd", "--out", tmp_path / "e"),
+          gt_path, field)
+    fails(kppaf("train", "--dataset", tiny, "--split", "test", "--keypoints", box_set(tiny, tmp_path / "box.json"),
+                *TRAIN, "--out", tmp_path / "run", "--train.max-steps", "1", "--val-split", ""), gt_path, field)
+    assert not (tmp_path / "run").exists()
+    app = create_app(tiny, splits=["test"])
+    with ServerThread(app) as srv, httpx.Client(base_url=srv.url, timeout=60) as client:
+        r = client.get("/api/frames/test-000001-000001/overlay")
+        assert r.status_code == 404 and "malformed" in r.json()["message"], r.text
+        assert client.get("/api/frames/test-000001-000010/overlay").status_code == 200
+
+
+def test_ycb_video_intrinsics_and_label_images_are_checked_as_bop_ones(tmp_path, capsys):
+    """An all-zero intrinsic_matrix gave exit 0 and no pose in eval; a 320x240 -label.png gave "mask_visib
+    should be ... got (240, 320)" without the file; a 3-channel label trained silently; a missing colour
+    image said BOP's "no rgb/ or gray/ image"."""
+    import cv2
+    import scipy.io
+    from dataset_factory import write_tiny_ycbv
+
+    from kppaf_core.cli.main import main
+    from kppaf_core.data.bop import DatasetError
+    from kppaf_core.data.layout import open_dataset
+
+    tiny = write_tiny_ycbv(tmp_path / "ycbv")
+    gt = gt_csv(tiny.root, tmp_path / "gt.csv")
+    (video, frame), *_ = [(f.video_id, f.frame_id) for f in tiny.frames]
+    meta_path = tiny.meta_path(video, frame)
+    meta = scipy.io.loadmat(str(meta_path))
+    meta["intrinsic_matrix"] = np.zeros((3, 3))
+    scipy.io.savemat(str(meta_path), meta)
+    assert main(["eval", "--dataset", str(tiny.root), "--results", str(gt), "--no-vsd",
+                 "--out", str(tmp_path / "out")]) == 2
+    assert f"{meta_path}: intrinsic_matrix: not a pinhole camera matrix" in capsys.readouterr().err
+    meta["intrinsic_matrix"] = tiny.frames[0].K
+    scipy.io.savemat(str(meta_path), meta)
+    label = meta_path.with_name(f"{frame:06d}-label.png")
+    ds = open_dataset(tiny.root)
+    f0 = next(f for f in ds.frames(ds.default_split) if (f.scene_id, f.im_id) == (video, frame))
+    cv2.imwrite(str(label), np.zeros((240, 320), np.uint8))
+    with pytest.raises(DatasetError, match=re.escape(f"{label}: mask of 320x240 px, but the colour image")):
+        f0.load_mask_visib(f0.instances[0].gt_id)
+    cv2.imwrite(str(label), np.zeros((tiny.frames[0].label.shape) + (3,), np.uint8))
+    with pytest.raises(DatasetError, match=re.escape(f"{label}: a label image of 3 channels")):
+        f0.load_mask_visib(f0.instances[0].gt_id)
+    meta_path.with_name(f"{frame:06d}-color.png").unlink()
+    f0 = next(f for f in ds.frames(ds.default_split) if (f.scene_id, f.im_id) == (video, frame))
+    with pytest.raises(DatasetError, match=f"video {video:04d} frame {frame:06d}: no {frame:06d}-color.png"):
+        f0.load_rgb()
