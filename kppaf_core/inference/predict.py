@@ -50,13 +50,17 @@ class PredictedInstance:
         return self.R_cam_obj is not None
 
     def to_dict(self) -> dict:
+        """Plain lists and numbers for JSON, which has no NaN: null where a value is missing."""
         def lst(a):
-            return None if a is None else np.where(np.isfinite(a), a, np.nan).tolist()
+            return None if a is None else np.where(np.isfinite(a), a, None).tolist()
 
-        return {"obj_id": self.obj_id, "score": self.score, "uv_px": lst(self.uv_px),
+        def num(v):
+            return float(v) if np.isfinite(v) else None
+
+        return {"obj_id": self.obj_id, "score": num(self.score), "uv_px": lst(self.uv_px),
                 "keypoint_score": lst(self.keypoint_score), "R_cam_obj": lst(self.R_cam_obj),
                 "t_cam_obj_mm": lst(self.t_cam_obj_mm), "inliers": self.inliers.tolist(),
-                "reproj_error_px": self.reproj_error_px}
+                "reproj_error_px": num(self.reproj_error_px)}
 
 
 @dataclass(frozen=True)
