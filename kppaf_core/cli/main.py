@@ -1061,6 +1061,7 @@ def author(
     from kppaf_app.server import start
     from kppaf_core.hosts import is_loopback
 
+    logging.getLogger("websockets.server").addFilter(_one_line_handshake_errors)
     app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir)
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
@@ -1081,6 +1082,19 @@ def author(
     finally:
         app.stop()
     return _author_outcome(app, keypoints)
+
+
+def _one_line_handshake_errors(record: logging.LogRecord) -> bool:
+    """websockets logs a connection that sends no HTTP (a port scan, a stray client) as a three-part
+    traceback: one line instead, with the reason it gives last."""
+    if record.exc_info and record.getMessage() == "opening handshake failed":
+        err = record.exc_info[1]
+        while err is not None and err.__cause__ is not None:
+            err = err.__cause__
+        record.msg = "a connection that was no websocket handshake was refused (%s)"
+        record.args = (str(err)[:200],)
+        record.exc_info, record.exc_text, record.levelno, record.levelname = None, None, logging.WARNING, "WARNING"
+    return True
 
 
 def _author_outcome(app, keypoints: Path | None) -> int:

@@ -415,3 +415,45 @@ def test_ycb_video_intrinsics_and_label_images_are_checked_as_bop_ones(tmp_path,
     f0 = next(f for f in ds.frames(ds.default_split) if (f.scene_id, f.im_id) == (video, frame))
     with pytest.raises(DatasetError, match=f"video {video:04d} frame {frame:06d}: no {frame:06d}-color.png"):
         f0.load_rgb()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Item 7: messages, not tracebacks
+
+
+def test_a_connection_without_http_is_one_line_in_kppaf_authors_log(tmp_path):
+    """A TCP connection that sent no HTTP made kppaf author log a three-part websockets traceback."""
+    import signal
+    import socket
+    import time
+
+    from web_support import wait_for_url
+
+    can = REPO / "keypoint_sets" / "meshes" / "can" / "can.obj"
+    proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "author", str(can), "--port", "0",
+                             "--keypoints", str(tmp_path / "kp.json")], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        url, lines = wait_for_url(proc, r"kppaf author: .* on (http://\S+/)", 120)
+        assert url, lines
+        host, port = url.removeprefix("http://").rstrip("/").split(":")
+        for payload in (b"\x16\x03\x01 not http at all\r\n\r\n", b""):
+            with socket.create_connection((host, int(port))) as s:
+                s.sendall(payload)
+                time.sleep(0.5)
+        time.sleep(1)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err, err
+    refused = [ln for ln in err.splitlines() if "no websocket handshake was refused" in ln]
+    assert len(refused) == 2 and all(ln.startswith("WARNING: ") for ln in refused), err
+
+
+def test_a_refused_init_run_leaves_no_out_folder(tiny, tmp_path):
+    """train --init with a checkpoint of another object was refused but left an empty --out folder."""
+    out = tmp_path / "run"
+    fails(kppaf("train", "--dataset", tiny, "--split", "test", "--init", DEMO_BOX, "--out", out,
+                "--train.max-steps", "1", "--val-split", ""), "from the surface")
+    assert not out.exists()
