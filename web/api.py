@@ -33,7 +33,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from kppaf_core.hosts import LOOPBACK_HOSTS, host_allowed, origin_allowed
 from kppaf_web import schemas as S
 from kppaf_core.config import MAX_EDGES, MAX_KEYPOINTS
-from kppaf_web.errors import BadRequest, Forbidden, NotFound, TooLarge, Unavailable
+from kppaf_web.errors import BadRequest, Busy, Forbidden, NotFound, TooLarge, Unavailable
 from kppaf_web.frames import FRAME_ID_PATTERN
 from kppaf_web.inspector import Inspector
 
@@ -210,7 +210,10 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
                   redoc_url=None,
                   description="Predictions of keypoints, PAFs and poses on a BOP dataset, frame by frame.")
     app.state.inspector = insp
-    decode_limiter = anyio.CapacityLimiter(DECODE_THREADS)
+    # With decode processes a thread only waits on its decode: one per decode the pool admits, and a few
+    # more that find it full and answer 503 at once.
+    pool = insp.decode_pool
+    decode_limiter = anyio.CapacityLimiter(DECODE_THREADS if pool is None else pool.capacity + 8)
 
     app.add_middleware(_Guard, hosts=hosts)
 
@@ -231,6 +234,12 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
             return _error(status, str(exc))
 
         app.add_exception_handler(cls, handler)
+
+    @app.exception_handler(Busy)
+    async def busy(request: Request, exc: Busy):
+        response = _error(503, str(exc))
+        response.headers["Retry-After"] = "1"
+        return response
 
     @app.exception_handler(Exception)
     async def server_error(request: Request, exc: Exception):

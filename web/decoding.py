@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import threading
 import time
+from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -14,7 +17,7 @@ import numpy as np
 from kppaf_core.config import DECODE_KNOBS, knob_range, knob_values, with_knobs
 from kppaf_core.geometry import apply_affine, invert
 from kppaf_web import schemas as S
-from kppaf_web.errors import BadRequest
+from kppaf_web.errors import BadRequest, Busy
 from kppaf_web.map_cache import Maps
 
 
@@ -125,3 +128,80 @@ def results_instances(rows: Sequence) -> tuple[list, dict[str, float]]:
 
     out, time_s = instances_from_results(rows)
     return out, ({"total": time_s * 1e3} if time_s >= 0 else {})
+
+
+def default_decode_workers() -> int:
+    """Decode worker processes of ``kppaf inspect``: one per core, at most 8."""
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+class DecodePool:
+    """``decode_maps`` in worker processes, outside the server's GIL: a decode is 5 to 20 ms of mostly pure
+    Python, which in a thread of the server takes the GIL from the event loop that answers the cached
+    requests (overlays, images) and from the other decodes.
+
+    At most ``workers + queue`` decodes are running or waiting; one more is refused at once with ``Busy``
+    (503 with Retry-After), not queued without end. The processes start with the first decode (spawned:
+    the server's threads are not forked) and stop with ``close``.
+    """
+
+    def __init__(self, workers: int, queue: int | None = None) -> None:
+        if workers < 1:
+            raise ValueError(f"decode workers {workers}: expected at least 1")
+        self.workers = int(workers)
+        self.capacity = self.workers + (2 * self.workers if queue is None else int(queue))
+        self._slots = threading.BoundedSemaphore(self.capacity)
+        self._lock = threading.Lock()
+        self._executor = None
+
+    def _pool(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with self._lock:
+            if self._executor is None:
+                self._executor = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                     initializer=_worker_init)
+            return self._executor
+
+    def start(self) -> None:
+        """Start the processes now, in the background (a spawned Python takes a second or two to import)."""
+        pool = self._pool()
+        for _ in range(self.workers):
+            pool.submit(_worker_init)
+
+    def run(self, nets: Sequence, maps: Sequence[Maps], K: np.ndarray, cfgs: Sequence,
+            ) -> tuple[list, list[S.PeakList], dict[str, float]]:
+        """``decode_maps(nets, maps, K, cfgs)`` in a worker; ``Busy`` when ``capacity`` decodes are running
+        or waiting already."""
+        if not self._slots.acquire(blocking=False):
+            raise Busy(f"the server is decoding {self.capacity} requests already ({self.workers} at once): try "
+                       "again in a moment")
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            decoders = [(net.predictor.objects, net.predictor.input_hw) for net in nets]
+            return self._pool().submit(_decode_job, decoders, list(maps), np.asarray(K), list(cfgs)).result()
+        except BrokenProcessPool:  # a worker died (killed, out of memory): the next decode starts new ones
+            self.close()
+            raise Busy("a decode worker stopped; try again") from None
+        finally:
+            self._slots.release()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._executor is not None:
+                self._executor.shutdown(wait=False, cancel_futures=True)
+                self._executor = None
+
+
+def _worker_init() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one decode per process: the processes are the parallelism
+
+
+def _decode_job(decoders: list, maps: list[Maps], K: np.ndarray, cfgs: list):
+    """``decode_maps`` in a worker process, on the networks' objects and input sizes (no network)."""
+    nets = [SimpleNamespace(predictor=SimpleNamespace(objects=objects, input_hw=hw)) for objects, hw in decoders]
+    return decode_maps(nets, maps, K, cfgs)

@@ -19,5 +19,9 @@ class TooLarge(ValueError):
     """A frame's image larger than kppaf reads (``config.MAX_IMAGE_SIDE`` a side): a decompression bomb (413)."""
 
 
+class Busy(RuntimeError):
+    """Every decode worker is busy and the queue behind them is full: try again shortly (503, Retry-After)."""
+
+
 class BadRequest(ValueError):
     """A request that names things correctly but asks for something impossible (400)."""

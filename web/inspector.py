@@ -98,6 +98,8 @@ class Inspector:
         layout: the dataset's layout (``auto``, ``bop``, ``ycbv``).
         score_batch: frames per network call of the background scoring (``kppaf eval``'s default), the next
             batch's network pass run while this one is scored; None: one frame at a time, nothing ahead.
+        decode_workers: processes that run the decode debugger's requests (``decoding.DecodePool``, ``kppaf
+            inspect``: one per core); 0: each in its request's thread.
     """
 
     def __init__(self, dataset_root: Path | str, *, checkpoints: Sequence[Path | str] = (),
@@ -105,12 +107,15 @@ class Inspector:
                  max_frames: int | None = None, device: str = "cpu",
                  convention: Literal["keypoints", "bop", "posecnn"] | None = None, min_visib: float = 0.0,
                  cache: bool = True, cache_bytes: int = 1 << 30, title: str = "kppaf inspect",
-                 layout: str = "auto", score_batch: int | None = EVAL_BATCH_SIZE) -> None:
+                 layout: str = "auto", score_batch: int | None = EVAL_BATCH_SIZE,
+                 decode_workers: int = 0) -> None:
         from kppaf_core.evaluation.evaluate import default_convention, object_models
 
         if checkpoints and results is not None:
             raise ValueError("give checkpoints or a results CSV, not both")
         self.title = title
+        # The decode debugger's requests in worker processes (``decoding.DecodePool``); 0: in the calling thread.
+        self.decode_pool = decoding.DecodePool(decode_workers) if decode_workers else None
         self.frames = Frames(dataset_root, splits=splits, max_frames=max_frames, layout=layout)
         self.dataset = self.frames.dataset
         self.splits = self.frames.splits
@@ -265,11 +270,16 @@ class Inspector:
     # -- decoding and scoring ------------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Predict and score every frame in a background thread (frames asked for meanwhile come first)."""
+        """Predict and score every frame in a background thread (frames asked for meanwhile come first); the
+        decode processes start too."""
         self.board.start()
+        if self.decode_pool is not None:
+            self.decode_pool.start()
 
     def stop(self) -> None:
         self.board.stop()
+        if self.decode_pool is not None:
+            self.decode_pool.close()
 
     def num_scored(self) -> int:
         return self.board.num_scored()
@@ -337,7 +347,10 @@ class Inspector:
         nets = self.networks.nets
         cfgs = decoding.model_configs(nets, request.models)  # BadRequest for too many entries
         maps = self.networks.maps(ref)
-        instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, cfgs)
+        if self.decode_pool is not None:
+            instances, peaks, timings = self.decode_pool.run(nets, maps, ref.frame.K, cfgs)
+        else:
+            instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, cfgs)
         return self.scorer.prediction(ref, instances, peaks, timings, [decoding.params_of(c) for c in cfgs])[0]
 
     def summary(self) -> S.Summary:

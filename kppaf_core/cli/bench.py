@@ -108,6 +108,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
     "inspect50": _lazy("kppaf_core.cli.bench_web", "bench_inspect_concurrent"),
+    "inspect_decode": _lazy("kppaf_core.cli.bench_web", "bench_inspect_decode_load"),
     "scoring": _lazy("kppaf_core.cli.bench_web", "bench_inspect_scoring"),
     "pnp": _lazy("kppaf_core.cli.bench_pnp", "bench_pnp_first_call"),
     "train": _lazy("kppaf_core.cli.bench_train", "bench_train"),

@@ -102,11 +102,13 @@ def _request(kind: str, frame_id: str) -> tuple[str, str, bytes | None]:
 
 
 def run_clients(url: str, requests: list[tuple[str, str, bytes | None]], clients: int, per_client: int,
-                ) -> list[tuple[int, float]]:
+                *, busy_ok: bool = False) -> list[tuple[int, float]]:
     """``clients`` threads, each with its own keep-alive connection to ``url`` (opened before any of them
     starts, not timed), each sending ``per_client`` requests, the next when the previous has answered (client
     ``c`` starts at ``requests[c]`` and goes on in turn). Returns (index in ``requests``, seconds from
-    sending to the whole body read) per request; ``RuntimeError`` for an answer other than 200.
+    sending to the whole body read) per request; ``RuntimeError`` for an answer other than 200. With
+    ``busy_ok`` a 503 (a full decode pool) is no failure: its time is given as -1 and the client waits the
+    answer's Retry-After before its next request, as the page does.
 
     stdlib ``http.client``: httpx costs 0.8 ms of CPU per request alone and 2.5 to 5 ms with 50 threads, more
     than the server spends, so the figure would be the client's. Run it in a process of its own
@@ -135,6 +137,10 @@ def run_clients(url: str, requests: list[tuple[str, str, bytes | None]], clients
                 r = conn.getresponse()
                 data = r.read()
                 dt = time.perf_counter() - t0
+                if busy_ok and r.status == 503:
+                    out.append((i, -1.0))
+                    time.sleep(float(r.getheader("Retry-After") or 1))
+                    continue
                 if r.status != 200 or not data:
                     errors.append(f"{method} {path}: HTTP {r.status} {data[:200]!r}")
                     return
@@ -161,22 +167,24 @@ def _load_process() -> None:
     import json
     import sys
 
-    url, requests, clients, per_client = json.load(sys.stdin)
+    url, requests, clients, per_client, busy_ok = json.load(sys.stdin)
     requests = [(m, p, b.encode() if b is not None else None) for m, p, b in requests]
     try:
-        result = {"times": run_clients(url, requests, clients, per_client)}
+        result = {"times": run_clients(url, requests, clients, per_client, busy_ok=busy_ok)}
     except RuntimeError as err:
         result = {"error": str(err)}
     json.dump(result, sys.stdout)
 
 
-def _clients_in_child(url: str, requests: list, clients: int, per_client: int) -> list[tuple[int, float]]:
+def _clients_in_child(url: str, requests: list, clients: int, per_client: int, *, busy_ok: bool = False,
+                      ) -> list[tuple[int, float]]:
     """``run_clients`` in a fresh Python process (so that its threads do not take the server's GIL)."""
     import json
     import subprocess
     import sys
 
-    args = [url, [(m, p, b.decode() if b is not None else None) for m, p, b in requests], clients, per_client]
+    args = [url, [(m, p, b.decode() if b is not None else None) for m, p, b in requests], clients, per_client,
+            busy_ok]
     proc = subprocess.run([sys.executable, "-c", "from kppaf_core.cli.bench_web import _load_process; "
                            "_load_process()"], input=json.dumps(args), capture_output=True, text=True, timeout=900)
     if proc.returncode != 0:
@@ -272,3 +280,56 @@ def bench_inspect_scoring(quick: bool = False) -> BenchEntry:
                            f"frames/s one at a time {1e3 / base:.1f}, batches of 1 with the next one's network "
                            f"pass ahead {1e3 / one:.1f}, batches of {EVAL_BATCH_SIZE} {1e3 / value:.1f}; "
                            f"the best of {rounds} runs each")
+
+
+DECODE_LOAD = ("decode", "overlay")
+"""The decode load's requests, in the order each client sends them: the decode debugger and the browsing."""
+
+
+def bench_inspect_decode_load(quick: bool = False) -> BenchEntry:
+    """p95 of POST /api/frames/{id}/decode with 50 clients sending decodes and overlays in turn, every frame's
+    maps cached (target: at most 500 ms), decoded in ``decoding.DecodePool``'s processes (one per core, as
+    ``kppaf inspect``); baseline: the same load on the server that decodes in one thread, in the same run.
+    The note gives the overlays' p95 of both (target: at most 100 ms) and the decodes refused with 503."""
+    from kppaf_web.decoding import default_decode_workers
+
+    workers = default_decode_workers()
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-decode-load-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
+        base = _decode_load_p95_ms(root, 0, quick)
+        pool = _decode_load_p95_ms(root, workers, quick)
+    note = (f"{CLIENTS} clients, each sending decode then overlay of the next frame, over {pool['frames']} frames "
+            f"with their maps cached; {workers} decode processes: overlay p95 {pool['overlay']:.0f} ms, "
+            f"{pool['refused']} of {pool['decodes']} decodes answered 503; one decode thread: decode p95 "
+            f"{base['decode']:.0f} ms, overlay p95 {base['overlay']:.0f} ms")
+    return BenchEntry(f"inspect_decode_p95_{CLIENTS}_clients", pool["decode"], "ms", 500.0,
+                      "decode_p95_one_thread", base["decode"], base["decode"] / pool["decode"], note=note)
+
+
+def _decode_load_p95_ms(root: Path, workers: int, quick: bool) -> dict[str, float]:
+    """The decode and overlay p95s (ms) of one server on ``root`` with ``workers`` decode processes (0: the
+    single decode thread), warm; ``refused``: the decodes answered 503, ``decodes`` all sent."""
+    import httpx
+
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_web.api import create_app
+    from kppaf_web.server import ServerThread
+
+    app = create_app(root, checkpoints=[demo_model_path("box")], splits=BopDataset(root).splits(),
+                     decode_workers=workers)
+    insp = app.state.inspector
+    ids = [r.id for r in insp.refs]
+    load = [_request(k, i) for i in ids for k in DECODE_LOAD]
+    with ServerThread(app) as srv:
+        if not insp.wait_scored(timeout=300):
+            raise RuntimeError("the inspection server did not score its frames within 300 s")
+        with httpx.Client(base_url=srv.url, timeout=120) as client:  # every overlay made, every worker started
+            for method, path, body in load:
+                client.request(method, path, content=body, headers=_JSON if body else None).raise_for_status()
+        times = _clients_in_child(srv.url, load, CLIENTS, 6 if quick else 30, busy_ok=True)
+    decodes = [t for i, t in times if i % len(DECODE_LOAD) == 0]
+    answered = [t for t in decodes if t >= 0]
+    return {"frames": len(ids), "decode": _p95(answered) if answered else float("inf"),
+            "overlay": _p95([t for i, t in times if i % len(DECODE_LOAD) == 1]),
+            "refused": len(decodes) - len(answered), "decodes": len(decodes)}

@@ -1016,11 +1016,13 @@ def inspect_(
         raise ValueError("give --checkpoint or --results, not both")
     _check_min_visib(min_visib)
     from kppaf_web.api import create_app
+    from kppaf_web.decoding import default_decode_workers
     from kppaf_core.hosts import allowed_hosts_for
 
     app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
                      max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
-                     layout=layout, allowed_hosts=allowed_hosts_for(host))
+                     layout=layout, allowed_hosts=allowed_hosts_for(host),
+                     decode_workers=default_decode_workers() if checkpoint else 0)
     insp = app.state.inspector
     shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",
              "ground_truth": "ground truth only"}[insp.source]

@@ -66,3 +66,17 @@ def test_the_inspect50_entry_holds_the_overlay_p95_of_50_clients_against_one():
     assert "50 clients" in entry.note and "over 4 frames" in entry.note
     assert "mixed requests p95" in entry.note and all(f"{kind} " in entry.note for kind in MIX)
     assert "cold server" in entry.note and f"one client {entry.baseline_value:.1f} ms" in entry.note
+
+
+@pytest.mark.slow  # about a minute: renders 4 frames, starts two servers, 50 clients on each
+def test_the_decode_load_entry_holds_the_pools_decode_p95_against_one_decode_thread():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_web import bench_inspect_decode_load
+
+    assert "inspect_decode" in BENCHMARKS
+    entry = bench_inspect_decode_load(quick=True)
+    assert entry.name == "inspect_decode_p95_50_clients" and entry.unit == "ms" and entry.target == 500.0
+    assert entry.baseline_name == "decode_p95_one_thread"
+    assert entry.value > 0 and entry.baseline_value > 0
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert "decode processes: overlay p95" in entry.note and "one decode thread: decode p95" in entry.note
