@@ -131,8 +131,9 @@ def results_instances(rows: Sequence) -> tuple[list, dict[str, float]]:
 
 
 def default_decode_workers() -> int:
-    """Decode worker processes of ``kppaf inspect``: one per core, at most 8."""
-    return max(1, min(os.cpu_count() or 1, 8))
+    """Decode worker processes of ``kppaf inspect``: one per core but one (the server's own), at most 8; 0
+    (decode in a thread of the server) on a single core."""
+    return max(0, min((os.cpu_count() or 1) - 1, 8))
 
 
 class DecodePool:

@@ -116,6 +116,7 @@ class Inspector:
         self.title = title
         # The decode debugger's requests in worker processes (``decoding.DecodePool``); 0: in the calling thread.
         self.decode_pool = decoding.DecodePool(decode_workers) if decode_workers else None
+        self._score_lock = threading.Lock()
         self.frames = Frames(dataset_root, splits=splits, max_frames=max_frames, layout=layout)
         self.dataset = self.frames.dataset
         self.splits = self.frames.splits
@@ -347,11 +348,14 @@ class Inspector:
         nets = self.networks.nets
         cfgs = decoding.model_configs(nets, request.models)  # BadRequest for too many entries
         maps = self.networks.maps(ref)
-        if self.decode_pool is not None:
-            instances, peaks, timings = self.decode_pool.run(nets, maps, ref.frame.K, cfgs)
-        else:
+        if self.decode_pool is None:
             instances, peaks, timings = decoding.decode_maps(nets, maps, ref.frame.K, cfgs)
-        return self.scorer.prediction(ref, instances, peaks, timings, [decoding.params_of(c) for c in cfgs])[0]
+        else:
+            instances, peaks, timings = self.decode_pool.run(nets, maps, ref.frame.K, cfgs)
+        # Scoring the decoded instances holds the GIL: one request at a time, as with one decode thread, so
+        # that the decodes under way in the pool do not slow the browsing down more than that.
+        with self._score_lock:
+            return self.scorer.prediction(ref, instances, peaks, timings, [decoding.params_of(c) for c in cfgs])[0]
 
     def summary(self) -> S.Summary:
         """The per-object AuC table (the paper's format) and accuracy-threshold curves of the frames scored."""

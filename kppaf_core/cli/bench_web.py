@@ -293,7 +293,7 @@ def bench_inspect_decode_load(quick: bool = False) -> BenchEntry:
     The note gives the overlays' p95 of both (target: at most 100 ms) and the decodes refused with 503."""
     from kppaf_web.decoding import default_decode_workers
 
-    workers = default_decode_workers()
+    workers = max(1, default_decode_workers())
     with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-decode-load-") as tmp:
         root = make_bench_dataset(Path(tmp) / "box640", 4 if quick else 8)
         base = _decode_load_p95_ms(root, 0, quick)
