@@ -16,6 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from kppaf_web import schemas as S
+from kppaf_web.errors import NotFound, TooLarge
 from kppaf_web.frames import FrameRef, Frames
 from kppaf_web.pose_geometry import ObjectGeometry, floats, points, unposed
 
@@ -313,6 +314,8 @@ class ScoreBoard:
                         return
                     try:
                         self.get(ref)
+                    except (NotFound, TooLarge) as err:  # a bad frame (its file named in the log already)
+                        _LOG.warning("frame %s: not scored: %s", ref.id, err)
                     except Exception:  # keep going: the frame's own request reports the error
                         _LOG.exception("frame %s: prediction failed", ref.id)
                 batch = following

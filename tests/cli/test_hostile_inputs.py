@@ -81,7 +81,7 @@ def test_a_decompression_bomb_is_refused_by_eval_predict_and_train_from_its_head
                 *TRAIN, "--out", tmp_path / "run", "--train.max-steps", "2", "--val-split", ""), bomb, said)
 
 
-def test_a_decompression_bomb_gets_413_from_inspect_and_the_server_stays_small(tiny):
+def test_a_decompression_bomb_gets_413_from_inspect_and_the_server_stays_small(tiny, caplog):
     """In kppaf inspect the bomb's thumbnail took 6.2 s and 1.5 GB, its overlay and decode answered 500:
     now image, thumbnail, overlay and decode answer 413 naming the frame, and the other frames still load."""
     import resource
@@ -107,6 +107,15 @@ def test_a_decompression_bomb_gets_413_from_inspect_and_the_server_stays_small(t
         other = [f for f in frames if f != bomb_id][0]
         assert client.get(f"/api/frames/{other}/thumbnail").status_code == 200
         assert client.get(f"/api/frames/{other}/overlay").status_code == 200
+        import time
+
+        insp = app.state.inspector
+        deadline = time.monotonic() + 120
+        while insp.num_scored() < insp.num_frames - 1 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert insp.num_scored() == insp.num_frames - 1  # every frame but the bomb, which the log names
+    assert not [r.getMessage() for r in caplog.records if r.exc_info], "a traceback in the server's log"
+    assert any("not scored" in r.getMessage() and "16000x16000" in r.getMessage() for r in caplog.records)
 
 
 # ----------------------------------------------------------------------------------------------------------
