@@ -444,7 +444,8 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             metrics["val"] = validate(model, objects, ds, cfg, device)
             log.info("step %d: validation %s", step, metrics["val"])
             with open(log_file, "a") as f:
-                f.write(json.dumps({"step": step, "epoch": epoch, "val": metrics["val"]}, allow_nan=False) + "\n")
+                val = {k: v if math.isfinite(v) else None for k, v in metrics["val"].items()}  # JSON has no NaN
+                f.write(json.dumps({"step": step, "epoch": epoch, "val": val}, allow_nan=False) + "\n")
             if bar is not None:
                 bar.write(_epoch_line(shown_epoch, shown_epochs, steps_in_epoch, steps_per_epoch, step, metrics["val"]))
         save(metrics)
