@@ -4,12 +4,14 @@ crash leaves the old file or the new one, never half of one."""
 from __future__ import annotations
 
 import glob
+import json
+import math
 import os
 import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Any, Iterator
 
 # Reading the umask means setting it: done once, at import, before any server thread could create files.
 _UMASK = os.umask(0)
@@ -74,3 +76,20 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(text)
 
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` with every NaN or infinite float (in dicts, lists and tuples) made None: JSON has no NaN."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    return value
+
+
+def atomic_write_json(path: Path | str, doc: Any, **kwargs) -> None:
+    """``doc`` as valid JSON (NaN and infinity as null, ``json_ready``), written atomically; ``kwargs`` go
+    to ``json.dumps`` (``indent``...)."""
+    atomic_write_text(path, json.dumps(json_ready(doc), allow_nan=False, **kwargs) + "\n")

@@ -59,3 +59,17 @@ def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path: Pat
             f.write("half")
             raise RuntimeError("killed")
     assert path.read_text() == "old" and not list(tmp_path.glob(".set.json.*.tmp"))
+
+
+def test_json_is_written_without_nan_or_infinity(tmp_path):
+    """Python's json writes NaN and Infinity, which are not JSON: every JSON file kppaf writes has null there."""
+    import json
+    import math
+
+    from kppaf_core.atomic import atomic_write_json
+
+    out = tmp_path / "doc.json"
+    atomic_write_json(out, {"a": math.nan, "b": [1.0, math.inf, (-math.inf, 2)], "c": {"d": 3}}, indent=1)
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None, [None, 2]], "c": {"d": 3}}

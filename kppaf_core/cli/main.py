@@ -1233,7 +1233,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
         device: With --gpu: the torch device.
     """
     from kppaf_core.cli import bench as b
-    from kppaf_core.atomic import atomic_write_text
+    from kppaf_core.atomic import atomic_write_json
 
     if gpu:
         from kppaf_core.cli.bench_gpu import format_report, gpu_report
@@ -1244,7 +1244,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             raise ValueError(str(err)) from None
         print(format_report(report))
         if json_out is not None:
-            atomic_write_text(json_out, json.dumps(report, indent=2, allow_nan=False) + "\n")
+            atomic_write_json(json_out, report, indent=2)
             print(f"wrote {json_out}")
         return 0 if report["ddp"] is None or report["ddp"]["returncode"] == 0 else 1
 
@@ -1259,7 +1259,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             also = "" if e.min_ratio is None else f" (target also: at least {e.min_ratio:g}x the baseline's speed)"
             print(f"    {e.note}{also}")
     if json_out is not None:
-        atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2, allow_nan=False) + "\n")
+        atomic_write_json(json_out, [e.as_dict() for e in entries], indent=2)
         print(f"wrote {json_out}")
     return 0
 

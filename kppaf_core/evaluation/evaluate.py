@@ -11,7 +11,6 @@ CSV (``evaluate_results``); both go through ``score_frame``, so the two are scor
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import re
@@ -432,7 +431,7 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
                  names: dict[int, str] | None = None) -> dict[str, Path]:
     """Write ``results.md``, ``results.json``, the BOP CSV and ``curves.png`` into ``out_dir``."""
     from kppaf_core.data.bop import results_csv_name, write_results_csv
-    from kppaf_core.atomic import atomic_write_text
+    from kppaf_core.atomic import atomic_write_json, atomic_write_text
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -444,21 +443,12 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
         "curves": out_dir / "curves.png",
     }
     atomic_write_text(paths["markdown"], format_table(tables, names))
-    def finite(v):  # JSON has no infinity or NaN: an unmatched instance's errors, unscored metrics are null
-        if isinstance(v, float):
-            return v if math.isfinite(v) else None
-        if isinstance(v, dict):
-            return {k: finite(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [finite(x) for x in v]
-        return v
-
     # What each table column means, from the registry, so that the file explains itself.
     described = [{"name": m.name, "column": m.column, "unit": m.unit, "kind": m.kind, "in_ar": m.in_ar,
                   "description": m.description, "threshold": m.threshold_text} for m in METRICS]
-    doc = finite({"dataset": dataset_name, "split": split, "metrics": described, "tables": tables,
-                  "instances": [asdict(s) for s in result.scores]})
-    atomic_write_text(paths["json"], json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    # JSON has no infinity or NaN: an unmatched instance's errors, unscored metrics are null.
+    atomic_write_json(paths["json"], {"dataset": dataset_name, "split": split, "metrics": described,
+                                      "tables": tables, "instances": [asdict(s) for s in result.scores]}, indent=2)
     write_results_csv(paths["csv"], result.estimates)
     curves_png(result, paths["curves"], names)
     return paths
