@@ -394,24 +394,28 @@ _SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 
 
 
 def _jpeg_size(f) -> tuple[int, int] | None:
+    """``(width, height)`` from a JPEG's start-of-frame segment; None when none is found in the first 1,000
+    segments (PIL then reads the header)."""
     f.seek(2)
-    while True:
-        byte = f.read(1)
-        while byte and byte != b"\xff":  # garbage between segments: skip, as decoders do
-            byte = f.read(1)
+    for _ in range(1000):
+        byte, skipped = f.read(1), 0
+        while byte and byte != b"\xff" and skipped < 1024:  # garbage between segments: skipped, as decoders do
+            byte, skipped = f.read(1), skipped + 1
         while byte == b"\xff":  # fill bytes
             byte = f.read(1)
-        if not byte:
+        if not byte or skipped >= 1024:
             return None
         marker = byte[0]
         if marker in (0x01, *range(0xD0, 0xD8)):  # no length
             continue
-        if marker == 0xD9:
+        if marker in (0xD9, 0xDA):  # the end, or the image data: no frame header before them
             return None
         head = f.read(2)
         if len(head) < 2:
             return None
         (length,) = struct.unpack(">H", head)
+        if length < 2:  # a segment's length counts its own two bytes: a broken file
+            return None
         if marker in _SOF:
             body = f.read(5)
             if len(body) < 5:
@@ -419,6 +423,7 @@ def _jpeg_size(f) -> tuple[int, int] | None:
             h, w = struct.unpack(">HH", body[1:5])
             return w, h
         f.seek(length - 2, 1)
+    return None
 
 
 def image_size(path: Path | str) -> tuple[int, int]:

@@ -604,3 +604,27 @@ def test_a_zero_camera_matrix_and_a_negative_object_id_are_named_with_their_file
     gt_path.write_text(json.dumps(gts))
     with pytest.raises(DatasetError, match=rf"000002/scene_gt.json: '{key}'\[0\].obj_id: expected a non-negative"):
         list(BopDataset(fresh.root).frames("test"))
+
+
+def test_image_sizes_come_from_the_header_and_bombs_are_refused_before_decoding(tmp_path: Path) -> None:
+    """PNG and JPEG headers are read without decoding (PIL for the rest); a header claiming more than
+    MAX_IMAGE_SIDE a side is refused, a broken JPEG header ends the scan instead of looping."""
+    import cv2
+    from dataset_factory import write_png_bomb
+
+    from kppaf_core.data.bop import ImageTooLarge, image_size, read_image
+
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".png", ".jpg", ".tif"):
+        cv2.imwrite(str(tmp_path / f"a{ext}"), img)
+        assert image_size(tmp_path / f"a{ext}") == (53, 37)
+    with pytest.raises(ImageTooLarge, match="16000x16000 px, larger than kppaf reads"):
+        read_image(write_png_bomb(tmp_path / "bomb.png"))
+    jpeg = tmp_path / "bomb.jpg"  # a start-of-frame segment claiming 32000 x 32000 px, no data
+    jpeg.write_bytes(b"\xff\xd8\xff\xc0\x00\x11\x08\x7d\x00\x7d\x00\x03" + bytes(20))
+    with pytest.raises(ImageTooLarge, match="32000x32000 px"):
+        image_size(jpeg)
+    broken = tmp_path / "broken.jpg"  # a segment length of 0 (it counts its own two bytes)
+    broken.write_bytes(b"\xff\xd8\xff\xe0\x00\x00" + b"x" * 100)
+    with pytest.raises(DatasetError, match="cannot decode image"):
+        image_size(broken)
