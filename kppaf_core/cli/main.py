@@ -257,7 +257,7 @@ def symmetries(
     discrete, continuous = suggestions_to_symmetries(found)
     bop = to_bop(discrete, continuous)
     print("as in BOP's models_info.json:")
-    print(json.dumps(bop))
+    print(json.dumps(bop, allow_nan=False))
     if len(discrete) and not continuous:
         problems = check_closure(symmetry_transforms(discrete, continuous))
         if problems:
@@ -670,9 +670,9 @@ def predict(
     if image is None or not K:
         raise ValueError("give IMAGE and --K (or --dataset DIR)")
     Km = _parse_K(K)
-    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{image}: cannot be read as an image")
+    from kppaf_core.data.bop import read_image
+
+    bgr = read_image(image, cv2.IMREAD_COLOR)  # its size checked on the header first
     predictor = Predictor.load(checkpoint, device=device)
     predictor.decode_cfg = decode.apply(predictor.decode_cfg)
     pred = predictor(np.ascontiguousarray(bgr[:, :, ::-1]), Km)
@@ -690,7 +690,7 @@ def predict(
     where = "" if out is not None else " (the current folder; --out FILE to choose)"
     out = Path(out) if out is not None else Path.cwd() / (image.name + ".kppaf.json")
     doc = {"image": str(image), "K": Km.tolist(), **pred.to_dict()}
-    atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None) + "\n")
+    atomic_write_text(out, json.dumps(doc, indent=2, default=lambda v: None, allow_nan=False) + "\n")
     print(f"wrote {out.resolve()}{where}")
     if not any(i.has_pose for i in pred.instances):
         print(_no_pose_hint(f"in {image}", predictor.decode_cfg, checkpoint, grouped=len(pred.instances)),
@@ -876,7 +876,8 @@ def eval_(
         print(format_edge_support(found, names))
         path = Path(out) / "edges.json"
         atomic_write_text(path, json.dumps({"dataset": str(dataset), "split": split, "min_visib": 0.5,
-                                            "objects": [es.to_dict() for es in found.values()]}, indent=1))
+                                            "objects": [es.to_dict() for es in found.values()]},
+                                           indent=1, allow_nan=False))
         print(f"wrote edges: {path}")
     if no_pose is not None:
         print(no_pose, file=sys.stderr)
@@ -1043,11 +1044,13 @@ def inspect_(
         raise ValueError("give --checkpoint or --results, not both")
     _check_min_visib(min_visib)
     from kppaf_web.api import create_app
+    from kppaf_web.decoding import default_decode_workers
     from kppaf_core.hosts import allowed_hosts_for
 
     app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
                      max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
-                     layout=layout, allowed_hosts=allowed_hosts_for(host))
+                     layout=layout, allowed_hosts=allowed_hosts_for(host),
+                     decode_workers=default_decode_workers() if checkpoint else 0)
     insp = app.state.inspector
     shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",
              "ground_truth": "ground truth only"}[insp.source]
@@ -1088,6 +1091,7 @@ def author(
     from kppaf_app.server import start
     from kppaf_core.hosts import is_loopback
 
+    logging.getLogger("websockets.server").addFilter(_one_line_handshake_errors)
     app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir)
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
@@ -1108,6 +1112,19 @@ def author(
     finally:
         app.stop()
     return _author_outcome(app, keypoints)
+
+
+def _one_line_handshake_errors(record: logging.LogRecord) -> bool:
+    """websockets logs a connection that sends no HTTP (a port scan, a stray client) as a three-part
+    traceback: one line instead, with the reason it gives last."""
+    if record.exc_info and record.getMessage() == "opening handshake failed":
+        err = record.exc_info[1]
+        while err is not None and err.__cause__ is not None:
+            err = err.__cause__
+        record.msg = "a connection that was no websocket handshake was refused (%s)"
+        record.args = (str(err)[:200],)
+        record.exc_info, record.exc_text, record.levelno, record.levelname = None, None, logging.WARNING, "WARNING"
+    return True
 
 
 def _author_outcome(app, keypoints: Path | None) -> int:
@@ -1244,7 +1261,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
         device: With --gpu: the torch device.
     """
     from kppaf_core.cli import bench as b
-    from kppaf_core.atomic import atomic_write_text
+    from kppaf_core.atomic import atomic_write_json
 
     if gpu:
         from kppaf_core.cli.bench_gpu import format_report, gpu_report
@@ -1255,7 +1272,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             raise ValueError(str(err)) from None
         print(format_report(report))
         if json_out is not None:
-            atomic_write_text(json_out, json.dumps(report, indent=2) + "\n")
+            atomic_write_json(json_out, report, indent=2)
             print(f"wrote {json_out}")
         return 0 if report["ddp"] is None or report["ddp"]["returncode"] == 0 else 1
 
@@ -1270,7 +1287,7 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
             also = "" if e.min_ratio is None else f" (target also: at least {e.min_ratio:g}x the baseline's speed)"
             print(f"    {e.note}{also}")
     if json_out is not None:
-        atomic_write_text(json_out, json.dumps([e.as_dict() for e in entries], indent=2) + "\n")
+        atomic_write_json(json_out, [e.as_dict() for e in entries], indent=2)
         print(f"wrote {json_out}")
     return 0
 
