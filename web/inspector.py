@@ -125,10 +125,9 @@ class Inspector:
         pred_objs = set(nets.net_of) | {p.obj_id for rows in (self._results or {}).values() for p in rows}
         self.obj_ids = sorted(gt_objs | pred_objs)
         self.scored_obj_ids = sorted(pred_objs)
-        sym = {o.obj_id: o.symmetric for o in nets.specs.values()}
         convention = convention or default_convention(self.dataset)
         self.models = (object_models(self.dataset, self.scored_obj_ids, convention=convention,
-                                     symmetric_by_keypoints=sym) if self.scored_obj_ids else {})
+                                     specs=nets.specs) if self.scored_obj_ids else {})
         geometry = _LazyGeometry(self.dataset, self.obj_ids, required=self.scored_obj_ids)
         self.names = {oid: f"obj {oid}" for oid in self.obj_ids}
         if self.dataset.name == "ycbv":

@@ -25,7 +25,7 @@ def _per_image(predictor, frames, ds):
     from kppaf_core.evaluation.evaluate import _score_frames, object_models
 
     models = object_models(ds, [o.obj_id for o in predictor.objects],
-                           symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
+                           specs={o.obj_id: o for o in predictor.objects})
 
     def estimate(frame):
         rgb = frame.load_rgb()

@@ -799,7 +799,8 @@ def eval_(
 
     from kppaf_core.learning import checkpoint as ckpt
     from kppaf_core.data.layout import open_dataset
-    from kppaf_core.evaluation.evaluate import default_convention, evaluate_frames, format_table, write_report
+    from kppaf_core.evaluation.evaluate import (default_convention, evaluate_frames, format_depth_ratios,
+                                                format_table, write_report)
     from kppaf_core.inference.predict import Predictor
 
     _check_min_visib(min_visib)
@@ -836,6 +837,7 @@ def eval_(
     out = out or ckpt.resolve(checkpoint).parent / f"eval-{split}"
     paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
     print(format_table(tables, names))
+    print(format_depth_ratios(result.diagnostics(), names))
     ms = [t["total"] for t in result.timings_ms]
     print(f"{len(frames)} frames, median {sorted(ms)[len(ms) // 2]:.1f} ms per image")
     for kind, path in paths.items():
@@ -871,7 +873,7 @@ def _eval_results(ds, results: Path, *, split: str, out: Path | None, max_frames
                   convention: str, vsd: bool, min_visib: float) -> int:
     """kppaf eval --results: score a BOP results CSV of any method as a checkpoint's estimates are scored."""
     from kppaf_core.data.bop import read_results_csv
-    from kppaf_core.evaluation.evaluate import evaluate_results, format_table, write_report
+    from kppaf_core.evaluation.evaluate import evaluate_results, format_depth_ratios, format_table, write_report
 
     rows = read_results_csv(results, obj_ids=ds.obj_ids())
     obj_ids = sorted({r.obj_id for r in rows})
@@ -889,6 +891,7 @@ def _eval_results(ds, results: Path, *, split: str, out: Path | None, max_frames
     out = out or Path(results).parent / f"eval-{Path(results).stem}-{split}"
     paths = write_report(out, tables, result, dataset_name=ds.name, split=split, names=names)
     print(format_table(tables, names))
+    print(format_depth_ratios(result.diagnostics(), names))
     ms = sorted(t["total"] for t in result.timings_ms)
     timing = f"median {ms[len(ms) // 2]:.1f} ms per image (the CSV's time)" if ms else "no times in the CSV"
     print(f"{len(frames)} frames scored from {results}, {timing}")

@@ -17,7 +17,7 @@ import math
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable, Literal, Sequence
+from typing import Any, Iterable, Literal, Mapping, Sequence
 
 import numpy as np
 
@@ -31,7 +31,7 @@ DETECTION_COLUMN = "det"
 
 __all__ = ["ObjectModel", "InstanceScore", "EvalResult", "object_models", "score_frame", "target_instances",
            "evaluate_frames", "evaluate_results", "format_table", "curves_png", "write_report",
-           "default_convention"]
+           "default_convention", "format_depth_ratios", "pose_diagnostics", "keypoint_truth", "DIAGNOSTIC_FIELDS"]
 
 Convention = Literal["bop", "posecnn", "keypoints"]
 
@@ -75,6 +75,27 @@ class EvalResult:
             out["mean"]["n_vsd"] = sum(v["n_vsd"] for k, v in out.items() if k != "mean")
         return out
 
+    def diagnostics(self) -> dict[str, dict[str, Any]]:
+        """Per object (by obj_id): the medians over its matched instances of the depth ratio, the lateral
+        and the rotation error, each keypoint's median 2D error (over the instances that predicted it), and
+        ``n_instances``, how many matched instances the medians are of. A median of nothing is None."""
+        def median(values) -> float | None:
+            v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+            return float(np.median(v)) if v.size else None
+
+        out: dict[str, dict[str, Any]] = {}
+        for oid in sorted({s.obj_id for s in self.scores}):
+            rows = [s for s in self.scores if s.obj_id == oid and s.matched]
+            model = self.models[oid]
+            n_kp = 0 if model.keypoints_mm is None else len(model.keypoints_mm)
+            kp = [[r.keypoint_err_px[k] for r in rows if r.keypoint_err_px is not None] for k in range(n_kp)]
+            out[str(oid)] = {"median_depth_ratio": median(r.depth_ratio for r in rows),
+                             "median_lateral_mm": median(r.lateral_mm for r in rows),
+                             "median_rotation_deg": median(r.rotation_deg for r in rows),
+                             "keypoint_median_err_px": [median(v) for v in kp],
+                             "n_instances": len(rows)}
+        return out
+
     def summary(self) -> dict[str, float]:
         """The mean AuCs (ADD, ADD-S, 2D: the registry's ``"auc"`` metrics) over objects; empty when nothing
         was scored."""
@@ -83,16 +104,21 @@ class EvalResult:
 
 
 def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "keypoints",
-                  symmetric_by_keypoints: dict[int, bool] | None = None, renderable: bool = False
-                  ) -> dict[int, ObjectModel]:
+                  symmetric_by_keypoints: dict[int, bool] | None = None, renderable: bool = False,
+                  specs: Mapping[int, object] | None = None) -> dict[int, ObjectModel]:
     """Dense model points, trees, diameters and symmetry sets of the dataset's models.
 
     ``convention`` decides which objects the ADD column scores with ADD-S: ``bop`` and ``posecnn`` are
     YCB-V's two lists, ``keypoints`` uses the symmetries of the keypoint sets (and models_info).
+    ``specs``: obj_id -> the model's ``ObjectSpec`` (keypoints and their symmetries), for the keypoints' 2D
+    errors; ``symmetric_by_keypoints`` defaults to their symmetries.
     """
     from kppaf_core.objects.symmetry import symmetry_transforms
 
     infos = dataset.models_info()
+    specs = specs or {}
+    if symmetric_by_keypoints is None:
+        symmetric_by_keypoints = {oid: spec.symmetric for oid, spec in specs.items()}
     models = {}
     for oid in obj_ids:
         info = infos.get(oid)
@@ -109,7 +135,12 @@ def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "
             from kppaf_core.data.render import RenderModel
 
             render_model = RenderModel.from_mesh(mesh)
-        models[oid] = ObjectModel(oid, pts, M.make_tree(pts), diameter, syms, symmetric, render_model)
+        spec = specs.get(oid)
+        kp_syms = (symmetry_transforms(spec.symmetries_discrete, list(spec.symmetries_continuous))
+                   if spec is not None and spec.symmetric else None)
+        models[oid] = ObjectModel(oid, pts, M.make_tree(pts), diameter, syms, symmetric, render_model,
+                                  keypoints_mm=None if spec is None else np.asarray(spec.xyz_mm, np.float64),
+                                  keypoint_symmetries=kp_syms)
     return models
 
 
@@ -178,6 +209,7 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
             e = ests[matched[j]]
             inliers = getattr(e, "inliers", None)
             args = (e.R_cam_obj, e.t_cam_obj_mm, g.R_cam_obj, g.t_cam_obj_mm)
+            diagnostics = pose_diagnostics(e, g, model, frame.K)
             scores.append(InstanceScore(
                 frame.scene_id, frame.im_id, oid, g.gt_id, True,
                 add_mm=M.add(*args, model.pts_mm),
@@ -190,8 +222,52 @@ def score_frame(frame, instances: Sequence, models: dict[int, ObjectModel], *, t
                 # A results file's poses carry no keypoints (empty inliers): matched is detected.
                 detected=inliers is None or len(inliers) == 0 or int(np.count_nonzero(inliers)) >= MIN_DETECTION_INLIERS,
                 visib_fract=g.visib_fract,
+                **diagnostics,
             ))
     return scores, rows
+
+
+DIAGNOSTIC_FIELDS = ("score", "inliers", "depth_ratio", "lateral_mm", "rotation_deg", "keypoint_err_px")
+"""The fields of ``InstanceScore`` that ``pose_diagnostics`` fills: why a matched pose is off."""
+
+
+def keypoint_truth(est, gt, model: ObjectModel, K: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each keypoint's true projection and 2D error: ``(uv_true (K, 2) px, err (K,) px)``, the error NaN
+    where ``est`` has no keypoint; None without keypoints (a results file's poses, a model without a
+    keypoint set).
+
+    The truth is the ground-truth pose, or for a keypoint set with symmetries the symmetry-equivalent pose
+    nearest the estimate's rotation (the keypoints the network could rightly have found there).
+    """
+    from kppaf_core.geometry import project
+
+    uv = np.asarray(est.uv_px, dtype=np.float64)
+    if model.keypoints_mm is None or uv.shape != (len(model.keypoints_mm), 2):
+        return None
+    R_gt, t_gt = np.asarray(gt.R_cam_obj, np.float64), np.asarray(gt.t_cam_obj_mm, np.float64).reshape(3)
+    if model.keypoint_symmetries is not None and est.R_cam_obj is not None:
+        _, s = M.re_sym(est.R_cam_obj, R_gt, model.keypoint_symmetries)
+        S = model.keypoint_symmetries[s]
+        R_gt, t_gt = R_gt @ S[:3, :3], R_gt @ S[:3, 3] + t_gt
+    uv_true, _ = project(model.keypoints_mm, R_gt, t_gt, K)  # (K, 2)
+    err = np.linalg.norm(uv - uv_true, axis=1)  # (K,) NaN where uv is
+    return uv_true, err
+
+
+def pose_diagnostics(est, gt, model: ObjectModel, K: np.ndarray) -> dict[str, Any]:
+    """Why an estimate matched to a ground truth is off, as ``InstanceScore``'s ``DIAGNOSTIC_FIELDS``: its
+    score, PnP inliers (None without keypoints), the translation error split into the depth ratio (estimated
+    / true distance from the camera centre) and the lateral error (mm, perpendicular to the true viewing
+    ray, ``metrics.depth_lateral``), the rotation error (degrees, the minimum over the object's
+    ``rotation_symmetries``), and each keypoint's 2D error (``keypoint_truth``)."""
+    inliers = getattr(est, "inliers", None)
+    depth, lateral = M.depth_lateral(est.t_cam_obj_mm, gt.t_cam_obj_mm)
+    rot, _ = M.re_sym(est.R_cam_obj, gt.R_cam_obj, model.rotation_symmetries)
+    kp = keypoint_truth(est, gt, model, K)
+    return {"score": float(est.score),
+            "inliers": None if inliers is None or len(inliers) == 0 else int(np.count_nonzero(inliers)),
+            "depth_ratio": depth, "lateral_mm": lateral, "rotation_deg": rot,
+            "keypoint_err_px": None if kp is None else tuple(float(v) for v in kp[1])}
 
 
 def target_instances(frame, obj_id: int, min_visib: float = 0.0) -> list:
@@ -277,7 +353,7 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
         raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
     obj_ids = [o.obj_id for o in predictor.objects]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
-                           symmetric_by_keypoints={o.obj_id: o.symmetric for o in predictor.objects})
+                           specs={o.obj_id: o for o in predictor.objects})
 
     def estimates():
         for batch, images in prefetched_images(frames, batch_size):
@@ -395,6 +471,16 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
     return "\n".join(lines) + "\n"
 
 
+def format_depth_ratios(diagnostics: dict[str, dict[str, Any]], names: dict[int, str] | None = None) -> str:
+    """One line: each object's median depth ratio (``EvalResult.diagnostics``), the estimated over the true
+    distance from the camera (1.00 is right; above 1, the poses are too far)."""
+    names = names or {}
+    parts = [f"{names.get(int(k), f'obj {k}')} "
+             + ("-" if d["median_depth_ratio"] is None else f"{d['median_depth_ratio']:.2f}")
+             for k, d in diagnostics.items()]
+    return "median depth ratio (estimated / true distance, over the matched instances): " + ", ".join(parts)
+
+
 def curves_png(result: EvalResult, path: Path, names: dict[int, str] | None = None) -> Path:
     """Accuracy-threshold curves of the registry's AuC metrics on their AuC ranges (ADD(-S) and ADD-S to
     10 cm, 2D projection to 40 px), one panel per metric, one line per object."""
@@ -458,7 +544,7 @@ def write_report(out_dir: Path, tables: dict[str, dict], result: EvalResult, *, 
     described = [{"name": m.name, "column": m.column, "unit": m.unit, "kind": m.kind, "in_ar": m.in_ar,
                   "description": m.description, "threshold": m.threshold_text} for m in METRICS]
     doc = finite({"dataset": dataset_name, "split": split, "metrics": described, "tables": tables,
-                  "instances": [asdict(s) for s in result.scores]})
+                  "diagnostics": result.diagnostics(), "instances": [asdict(s) for s in result.scores]})
     atomic_write_text(paths["json"], json.dumps(doc, indent=2) + "\n")
     write_results_csv(paths["csv"], result.estimates)
     curves_png(result, paths["curves"], names)

@@ -58,6 +58,8 @@ __all__ = [
     "proj",
     "mssd",
     "mspd",
+    "re_sym",
+    "depth_lateral",
     "re",
     "te",
     "auc_posecnn",
@@ -529,6 +531,44 @@ def re(R_est: ArrayLike, R_gt: ArrayLike) -> float:
     cos2 = np.trace(D) - 1.0  # 2 cos(theta)
     sin2 = math.sqrt((D[2, 1] - D[1, 2]) ** 2 + (D[0, 2] - D[2, 0]) ** 2 + (D[1, 0] - D[0, 1]) ** 2)  # 2 |sin|
     return math.degrees(math.atan2(sin2, cos2))
+
+
+def re_sym(R_est: ArrayLike, R_gt: ArrayLike, syms: SymmetriesLike) -> tuple[float, int]:
+    """Rotation error (degrees) up to symmetry: the smallest angle of ``R_est @ (R_gt @ S_R)^T`` over the
+    symmetries S (``(M, 4, 4)``, the identity included, as ``mssd`` takes them), and the index of that S.
+
+    >>> re_sym(np.eye(3), np.diag([-1.0, -1.0, 1.0]), np.stack([np.eye(4), np.diag([-1.0, -1.0, 1.0, 1.0])]))
+    (0.0, 1)
+    """
+    R_e, R_g = _rot(R_est, "R_est"), _rot(R_gt, "R_gt")
+    R_s, _ = _sym_poses(R_g, np.zeros(3), syms)  # (M, 3, 3)
+    D = R_e[None] @ R_s.transpose(0, 2, 1)  # (M, 3, 3)
+    cos2 = np.trace(D, axis1=1, axis2=2) - 1.0  # (M,) 2 cos(theta)
+    sin2 = np.sqrt((D[:, 2, 1] - D[:, 1, 2]) ** 2 + (D[:, 0, 2] - D[:, 2, 0]) ** 2
+                   + (D[:, 1, 0] - D[:, 0, 1]) ** 2)  # (M,) 2 |sin(theta)|
+    angles = np.degrees(np.arctan2(sin2, cos2))  # (M,)
+    best = int(np.argmin(angles))
+    return float(angles[best]), best
+
+
+def depth_lateral(t_est: ArrayLike, t_gt: ArrayLike) -> tuple[float, float]:
+    """A translation error split along the true viewing ray: ``(depth ratio, lateral mm)``.
+
+    The depth ratio is ``|t_est| / |t_gt|``, the estimated over the true distance of the object origin from
+    the camera centre (1 is right, 1.3 is 30 % too far); the lateral error is the length of the component of
+    ``t_est - t_gt`` perpendicular to the true viewing ray ``t_gt / |t_gt|``. t_est, t_gt: (3,) mm.
+
+    >>> [round(v, 4) for v in depth_lateral([0.0, 30.0, 1500.0], [0.0, 0.0, 1000.0])]
+    [1.5003, 30.0]
+    """
+    t_e, t_g = _vec(t_est, "t_est"), _vec(t_gt, "t_gt")
+    dist_gt = float(np.linalg.norm(t_g))
+    if not dist_gt > 0:
+        raise ValueError(f"t_gt: the true object origin is at the camera centre ({t_g.tolist()}): no viewing ray")
+    ray = t_g / dist_gt
+    d = t_e - t_g
+    lateral = d - float(d @ ray) * ray
+    return float(np.linalg.norm(t_e)) / dist_gt, float(np.linalg.norm(lateral))
 
 
 def te(t_est: ArrayLike, t_gt: ArrayLike) -> float:

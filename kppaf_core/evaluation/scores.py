@@ -25,6 +25,19 @@ class ObjectModel:
     symmetries: np.ndarray  # (S, 4, 4) identity first
     symmetric: bool  # the ADD(-S) column scores this object with ADD-S
     render_model: object | None = None  # render.RenderModel, for VSD
+    keypoints_mm: np.ndarray | None = None  # (K, 3) the keypoint set's keypoints, for the keypoints' 2D errors
+    keypoint_symmetries: np.ndarray | None = None  # (S, 4, 4) the keypoint set's symmetries, identity first
+
+    @property
+    def rotation_symmetries(self) -> np.ndarray:
+        """(S, 4, 4) what the rotation error is minimised over: the identity alone for an object the
+        convention does not call symmetric; else the model's symmetries (models_info), or, where those
+        are unknown (the original YCB-Video layout has no models_info), the keypoint set's."""
+        if not self.symmetric:
+            return np.eye(4)[None]
+        if len(self.symmetries) > 1 or self.keypoint_symmetries is None:
+            return self.symmetries
+        return self.keypoint_symmetries
 
 
 @dataclass(frozen=True)
@@ -45,6 +58,13 @@ class InstanceScore:
     est_index: int | None = None  # the matched estimate's index in the instances given to score_frame
     detected: bool = False  # matched to an estimate whose pose rests on at least MIN_DETECTION_INLIERS keypoints
     visib_fract: float | None = None  # of the ground truth (scene_gt_info.json), None when unknown
+    # Why a pose is off (None when no estimate was matched): see ``evaluate.pose_diagnostics``.
+    score: float | None = None  # the matched estimate's score (grouping score)
+    inliers: int | None = None  # its PnP inlier keypoints (None for a results file's poses: no keypoints)
+    depth_ratio: float | None = None  # estimated / true distance of the object origin from the camera centre
+    lateral_mm: float | None = None  # the translation error perpendicular to the true viewing ray
+    rotation_deg: float | None = None  # rotation error, the minimum over ObjectModel.rotation_symmetries
+    keypoint_err_px: tuple[float, ...] | None = None  # (K,) each keypoint's 2D error, NaN where not predicted
 
 
 MIN_DETECTION_INLIERS = 4

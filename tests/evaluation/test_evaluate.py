@@ -396,3 +396,61 @@ def test_batched_evaluation_scores_as_the_per_image_path(tmp_path_factory):
     assert len(three.timings_ms) == len(frames) and all(t["network"] > 0 for t in three.timings_ms)
     with pytest.raises(ValueError, match="batch_size"):
         evaluate_frames(predictor, frames, ds, batch_size=0)
+
+
+def test_each_matched_instance_says_why_its_pose_is_off(tiny, tmp_path):
+    """Per instance: depth ratio, lateral and rotation error, score, inliers and each keypoint's 2D error;
+    per object in results.json, their medians."""
+    from kppaf_core.evaluation.metrics import depth_lateral, re_sym
+    from kppaf_core.geometry import project
+    from kppaf_core.learning.dataset import ObjectSpec
+
+    ds, frames = tiny
+    xyz = np.array([[x, y, z] for x in (-20.0, 20.0) for y in (-20.0, 20.0) for z in (-20.0, 20.0)])
+    spec = ObjectSpec(1, xyz, np.array([[0, 1]]))
+    models = object_models(ds, [1], specs={1: spec})
+    frame = next(f for f in frames if sum(i.obj_id == 1 for i in f.instances) == 1)
+    (gt,) = [g for g in frame.instances if g.obj_id == 1]
+    # 30 % too far along the viewing ray, 10 degrees about the optical axis, keypoint 3 not found.
+    a = np.radians(10.0)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    R_est, t_est = Rz @ gt.R_cam_obj, 1.3 * gt.t_cam_obj_mm
+    uv_true, _ = project(xyz, gt.R_cam_obj, gt.t_cam_obj_mm, frame.K)
+    uv = uv_true + np.array([3.0, 4.0])  # every keypoint 5 px off
+    uv[3] = np.nan
+    inliers = np.array([1, 1, 1, 0, 1, 1, 0, 1], bool)
+    est = PredictedInstance(1, uv, np.ones(8), 2.5, R_est, t_est, inliers, 0.5)
+    (s,), _ = score_frame(frame, [est], models)
+    assert s.depth_ratio == pytest.approx(1.3) and s.lateral_mm == pytest.approx(0.0, abs=1e-6)
+    assert s.rotation_deg == pytest.approx(10.0) and s.score == 2.5 and s.inliers == 6
+    assert np.isnan(s.keypoint_err_px[3])
+    assert np.delete(np.array(s.keypoint_err_px), 3) == pytest.approx(np.full(7, 5.0))
+    # A sideways shift is lateral, not depth: 40 mm across the ray at the same distance.
+    ray = gt.t_cam_obj_mm / np.linalg.norm(gt.t_cam_obj_mm)
+    side = np.cross(ray, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    ratio, lateral = depth_lateral(gt.t_cam_obj_mm + 40.0 * side, gt.t_cam_obj_mm)
+    assert lateral == pytest.approx(40.0) and ratio == pytest.approx(np.sqrt(1 + (40.0 / np.linalg.norm(
+        gt.t_cam_obj_mm)) ** 2))
+    # Symmetry-aware: a half turn about z that is a symmetry of the object is no rotation error.
+    half = np.diag([-1.0, -1.0, 1.0, 1.0])
+    assert re_sym(gt.R_cam_obj @ half[:3, :3], gt.R_cam_obj, np.stack([np.eye(4), half]))[0] == pytest.approx(0.0)
+    assert re_sym(gt.R_cam_obj @ half[:3, :3], gt.R_cam_obj, np.eye(4)[None])[0] == pytest.approx(180.0)
+    # A miss has no diagnostics; the results file has the per-object medians in the agreed schema.
+    result = EvalResult(models=models)
+    for f in frames:
+        gts = [g for g in f.instances if g.obj_id == 1]
+        made = [PredictedInstance(1, uv, np.ones(8), 1.0, g.R_cam_obj, 1.1 * g.t_cam_obj_mm, inliers, 0.5)
+                for g in gts[:1]]
+        result.scores.extend(score_frame(f, made, models)[0])
+    missed = [r for r in result.scores if not r.matched]
+    assert missed and all(r.depth_ratio is None and r.keypoint_err_px is None for r in missed)
+    write_report(tmp_path, {"paf": result.table()}, result, dataset_name="tiny", split="test")
+    doc = json.loads((tmp_path / "results.json").read_text())
+    d = doc["diagnostics"]["1"]
+    assert set(d) == {"median_depth_ratio", "median_lateral_mm", "median_rotation_deg", "keypoint_median_err_px",
+                      "n_instances"}
+    assert d["median_depth_ratio"] == pytest.approx(1.1) and d["median_rotation_deg"] == pytest.approx(0.0, abs=1e-4)
+    assert d["n_instances"] == sum(r.matched for r in result.scores)
+    assert len(d["keypoint_median_err_px"]) == 8 and d["keypoint_median_err_px"][3] is None
+    assert doc["instances"][0]["depth_ratio"] is not None or doc["instances"][0]["matched"] is False
