@@ -331,4 +331,15 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
         """The per-object AuC table in the paper's format and the accuracy-threshold curves."""
         return _json(insp.summary())
 
+    @app.get("/api/summary/frames", response_model=S.SummaryFrames, responses=_ERRORS)
+    def summary_frames(obj_id: ObjId,
+                       metric: Annotated[str, Query(max_length=40, description="A metric's name or column "
+                                                    "(Info.thresholds, the table's headers).")],
+                       max_error: Annotated[float | None, Query(ge=0, allow_inf_nan=False, description="A curve "
+                                                                "point's threshold: the instances counted there."
+                                                                )] = None) -> Response:
+        """The instances behind a cell of the summary's table (all of an object's, worst first) or a point of
+        a curve (those with an error up to its threshold)."""
+        return _json(insp.summary_frames(obj_id, metric, max_error))
+
     return app

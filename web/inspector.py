@@ -28,12 +28,12 @@ from kppaf_core.evaluation.overlay import AXIS_COLOURS, FAIL_COLOUR, GT_COLOUR, 
 from kppaf_core.geometry import BOX_EDGES
 from kppaf_web import decoding, encode
 from kppaf_web import schemas as S
-from kppaf_web.errors import Unavailable
+from kppaf_web.errors import BadRequest, NotFound, Unavailable
 from kppaf_web.frames import FrameRef, Frames
 from kppaf_web.map_cache import ResponseCache
 from kppaf_web.networks import Networks
 from kppaf_web.pose_geometry import load_geometry
-from kppaf_web.scoring import Computed, ScoreBoard, Scorer, metric_thresholds, summary
+from kppaf_web.scoring import Computed, ScoreBoard, Scorer, metric_thresholds, summary, summary_frames
 
 __all__ = ["Inspector"]
 
@@ -173,10 +173,12 @@ class Inspector:
     def image_hw(self, ref: FrameRef) -> tuple[int, int]:
         return self.frames.image_hw(ref)
 
-    def summary_of(self, ref: FrameRef) -> S.FrameSummary:
-        """The frame's line in the list, from the frame index and the score board (no frame is built)."""
+    def summary_of(self, ref: FrameRef, obj_id: int | None = None) -> S.FrameSummary:
+        """The frame's line in the list, from the frame index and the score board (no frame is built); with
+        ``obj_id``, its numbers (failed, missed, error) are of that object's instances alone."""
         objs = ref.objects()
         st = self.board.stats(ref.id)
+        st = st.of(obj_id) if st is not None else None
         return S.FrameSummary(
             id=ref.id, split=ref.split, scene_id=ref.scene_id, im_id=ref.im_id,
             obj_ids=sorted({int(o) for o in objs}), num_gt=len(objs), scored=st is not None,
@@ -190,20 +192,22 @@ class Inspector:
         selected = self.frames.showing(obj_id) if obj_id is not None else None  # positions, ascending
         total = len(self.frames) if selected is None else len(selected)
         if sort == "error":
-            page = self._error_order(selected)[offset : offset + limit]
+            page = self._error_order(selected, obj_id)[offset : offset + limit]
         elif selected is not None:
             page = selected[offset : offset + limit]
         else:
             page = range(min(offset, total), min(offset + limit, total))
         return S.FrameList(total=total, scored=self.num_scored(), num_frames=self.num_frames, offset=offset,
-                           frames=[self.summary_of(self.frames.at(int(p))) for p in page])
+                           frames=[self.summary_of(self.frames.at(int(p)), obj_id) for p in page])
 
-    def _error_order(self, selected: np.ndarray | None) -> np.ndarray:
-        """Positions of the frames (all, or ``selected``) by error: the frames scored so far first, failures
-        first (more failing instances, then the worst error), passing frames by their worst error; ties and the
-        unscored frames after them in id order. Kept until the board or the selection changes."""
+    def _error_order(self, selected: np.ndarray | None, obj_id: int | None = None) -> np.ndarray:
+        """Positions of the frames (all, or ``selected``) by error: the frames scored so far first, by their
+        worst error (a missed target is the worst of all, then the worst ADD(-S) in units of its threshold,
+        so failures come first), then more failing instances; ties and the unscored frames after them in id
+        order. With ``obj_id``, the errors of its instances alone. Kept until the board or the selection
+        changes."""
         stats = self.board.scored_stats()
-        key = (len(stats), None if selected is None else id(selected))
+        key = (len(stats), None if selected is None else id(selected), obj_id)
         with self._order_lock:
             if self._order is not None and self._order[0] == key:
                 return self._order[1]
@@ -212,9 +216,10 @@ class Inspector:
             pos = self._positions.get(fid)
             if pos is None:
                 pos = self._positions.setdefault(fid, self.frames.position(fid))
-            keyed.append((0 if st.failed > 0 else 1, -st.failed, -(st.error if st.error is not None else -1.0), pos))
+            st = st.of(obj_id)
+            keyed.append((-st.sort_error, -st.failed, pos))
         keyed.sort()
-        scored = np.array([k[3] for k in keyed], dtype=np.int64)
+        scored = np.array([k[-1] for k in keyed], dtype=np.int64)
         is_scored = np.zeros(len(self.frames), dtype=bool)
         is_scored[scored] = True
         if selected is not None:
@@ -345,6 +350,17 @@ class Inspector:
         complete = self.source == "ground_truth" or len(refs) == self.num_frames
         return summary(scores, [self.image_hw(r)[1] for r in refs], self.models, self.names, complete=complete,
                        scored=len(refs), num_frames=self.num_frames)
+
+    def summary_frames(self, obj_id: int, metric: str, max_error: float | None = None) -> S.SummaryFrames:
+        """The instances behind a figure of the summary (``scoring.summary_frames``), of the frames scored."""
+        from kppaf_core.evaluation.registry import UnknownMetricError
+
+        if obj_id not in self.models:
+            raise NotFound(f"obj_id {obj_id} is not scored in this session (scored: {sorted(self.models)})")
+        try:
+            return summary_frames(self.board.scored_frames(), self.models, obj_id, metric, max_error)
+        except UnknownMetricError as err:
+            raise BadRequest(str(err)) from None
 
     # -- info ----------------------------------------------------------------------------------------------
 

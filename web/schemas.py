@@ -199,16 +199,37 @@ class MetricValue(_Model):
     passed: bool
 
 
+class Diagnostics(_Model):
+    """Why the estimate matched to a ground truth is off (``kppaf_core.evaluation.evaluate.pose_diagnostics``,
+    the figures of ``kppaf eval``'s results.json)."""
+
+    depth_ratio: float = Field(description="Estimated / true distance of the object origin from the camera centre.")
+    lateral_mm: float = Field(description="Translation error perpendicular to the true viewing ray.")
+    rotation_deg: float = Field(description="Rotation error, the minimum over the object's symmetries where "
+                                "the convention calls it symmetric.")
+    score: float = Field(description="The estimate's score.")
+    inliers: int | None = Field(description="Its PnP inlier keypoints (null: a results file's pose).")
+    keypoint_err_px: list[float | None] = Field(
+        description="Each keypoint's 2D error, true projection to prediction; null where not predicted; empty "
+        "without keypoints.")
+    keypoint_truth: list[Point | None] = Field(
+        description="The true projections those errors are measured from (the symmetry-equivalent pose nearest "
+        "the estimate for a symmetric keypoint set).")
+
+
 class GroundTruth(_Model):
     obj_id: int
     gt_id: int
     visib_fract: float | None
+    covered: bool = Field(description="A model (or results file) of the session predicts this object: it is "
+                          "scored. False: not a trained object, never a miss.")
     keypoints: list[Point | None] = Field(
         description="The keypoint set projected under the ground-truth pose (the canonical pose for symmetric "
         "objects, as the network is trained); empty without a keypoint set.")
     pose: PoseGeometry
     matched: int | None = Field(description="Index of the predicted instance matched to it.")
     metrics: list[MetricValue]
+    diagnostics: Diagnostics | None = Field(None, description="null: no estimate matched it.")
 
 
 class PredictedInstance(_Model):
@@ -273,7 +294,13 @@ class AucRow(_Model):
     proj2d: float = Field(description="2D projection AuC to 40 px.")
     mssd: float | None = Field(description="BOP MSSD recall in %.")
     mspd: float | None = Field(description="BOP MSPD recall in %.")
+    detected: float | None = Field(description="Detected %, as kppaf eval's column: targets at least 10 % visible "
+                                   "given a pose on at least 4 keypoints.")
     n: int = Field(description="Ground-truth instances.")
+    depth_ratio: float | None = Field(description="Median estimated / true distance over the matched instances.")
+    keypoint_err_px: list[float | None] = Field(
+        description="Each keypoint's median 2D error over the matched instances that predicted it (empty for "
+        "'mean' and without keypoints).")
 
 
 class Curve(_Model):
@@ -288,6 +315,24 @@ class CurvePanel(_Model):
     unit: MetricUnit
     max_threshold: float
     curves: list[Curve]
+
+
+class InstanceRef(_Model):
+    """One scored ground truth behind a figure of the summary."""
+
+    frame_id: str
+    gt_id: int
+    error: float | None = Field(description="The metric's error (null: no estimate matched, a miss).")
+
+
+class SummaryFrames(_Model):
+    """The instances behind a cell of the summary's table or a point of a curve, worst first."""
+
+    obj_id: int
+    metric: str
+    max_error: float | None = Field(description="A curve point's threshold: the instances counted there "
+                                    "(error <= it); null: all of the object's instances.")
+    instances: list[InstanceRef]
 
 
 class Summary(_Model):

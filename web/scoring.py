@@ -6,6 +6,7 @@ frames can be sorted by error.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -42,12 +43,31 @@ def metric_thresholds() -> list[S.MetricThreshold]:
 
 @dataclass(frozen=True)
 class FrameStats:
-    """The default prediction's numbers of one frame, for the frame list."""
+    """The default prediction's numbers of one frame (or of one object's instances in it), for the frame list."""
 
     num_pred: int
     failed: int
     missed: int
-    error: float | None  # the worst first-metric (ADD(-S)) error in units of its threshold
+    error: float | None  # the worst first-metric (ADD(-S)) error in units of its threshold, of the matched
+    by_object: tuple[tuple[int, "FrameStats"], ...] = ()  # obj_id -> the same numbers of its instances alone
+
+    def of(self, obj_id: int | None) -> "FrameStats":
+        """These numbers, or those of ``obj_id``'s instances alone (zero failures without any)."""
+        if obj_id is None:
+            return self
+        return dict(self.by_object).get(obj_id, FrameStats(0, 0, 0, None))
+
+    @property
+    def sort_error(self) -> float:
+        """The frame's error in the order by error: a missed target is the worst (inf); -1 without any."""
+        return math.inf if self.missed else (self.error if self.error is not None else -1.0)
+
+
+def _tally(rows: list[tuple[int, bool, bool, float | None]], num_pred: int) -> FrameStats:
+    """FrameStats of ``(obj_id, missed, failed, error ratio)`` rows of scored ground truths."""
+    errors = [r[3] for r in rows if r[3] is not None]
+    return FrameStats(num_pred=num_pred, failed=sum(r[2] for r in rows), missed=sum(r[1] for r in rows),
+                      error=max(errors) if errors else None)
 
 
 class Scorer:
@@ -114,23 +134,24 @@ class Scorer:
         matched_gt = {s.est_index: s.gt_id for s in scores if s.est_index is not None}  # instance index -> gt_id
         gt_of_inst = {g: n for n, g in matched_gt.items()}
 
-        gt_out, failed, missed, worst = [], 0, 0, None
+        gt_out, rows = [], []
         for inst, pose, kps in self.ground_truth(ref):
             s = by_gt.get((inst.obj_id, inst.gt_id))
-            metrics = metric_values(s, self.models[inst.obj_id], hw[1]) if s is not None else []
+            model = self.models.get(inst.obj_id)
+            metrics = metric_values(s, model, hw[1]) if s is not None else []
+            diagnostics = None
             if s is not None:
                 if not s.matched:
-                    missed += 1
-                    failed += 1
+                    rows.append((inst.obj_id, True, True, None))
                 else:
                     m = metrics[0]  # the registry's first metric, ADD(-S), decides a frame's pass or fail
-                    failed += 0 if m.passed else 1
                     ratio = m.value / m.threshold if m.value is not None and m.threshold > 0 else None
-                    if ratio is not None:
-                        worst = ratio if worst is None else max(worst, ratio)
+                    rows.append((inst.obj_id, False, not m.passed, ratio))
+                    diagnostics = _diagnostics(s, instances[s.est_index], inst, model, f.K)
             gt_out.append(S.GroundTruth(obj_id=inst.obj_id, gt_id=inst.gt_id, visib_fract=inst.visib_fract,
-                                        keypoints=kps, pose=pose, matched=gt_of_inst.get(inst.gt_id) if s else None,
-                                        metrics=metrics))
+                                        covered=model is not None, keypoints=kps, pose=pose,
+                                        matched=gt_of_inst.get(inst.gt_id) if s else None, metrics=metrics,
+                                        diagnostics=diagnostics))
         pred_out = []
         for n, e in enumerate(instances):
             geom = self.geometry.get(e.obj_id)
@@ -144,8 +165,24 @@ class Scorer:
                 reproj_error_px=float(e.reproj_error_px) if math.isfinite(e.reproj_error_px) else None,
                 matched_gt_id=g, metrics=metric_values(s, self.models[e.obj_id], hw[1]) if s is not None else []))
         pred = S.Prediction(params=params, instances=pred_out, ground_truth=gt_out, peaks=peaks, timings_ms=timings)
-        stats = FrameStats(num_pred=len(instances), failed=failed, missed=missed, error=worst)
+        per_object = tuple((oid, _tally([r for r in rows if r[0] == oid],
+                                        sum(e.obj_id == oid for e in instances)))
+                           for oid in sorted({r[0] for r in rows}))
+        stats = dataclasses.replace(_tally(rows, len(instances)), by_object=per_object)
         return pred, stats, scores
+
+
+def _diagnostics(score, est, gt, model, K) -> S.Diagnostics:
+    """The page's view of a matched ground truth's diagnostics (``InstanceScore``'s), with the true
+    keypoint projections its keypoint errors are measured from."""
+    from kppaf_core.evaluation.evaluate import keypoint_truth
+
+    truth = keypoint_truth(est, gt, model, K)
+    errs = score.keypoint_err_px or ()
+    return S.Diagnostics(depth_ratio=score.depth_ratio, lateral_mm=score.lateral_mm, rotation_deg=score.rotation_deg,
+                         score=score.score, inliers=score.inliers,
+                         keypoint_err_px=[float(v) if math.isfinite(v) else None for v in errs],
+                         keypoint_truth=points(truth[0]) if truth is not None else [])
 
 
 def summary(scores: Sequence, image_widths: Sequence[int], models: dict, names: dict[int, str], *,
@@ -161,9 +198,15 @@ def summary(scores: Sequence, image_widths: Sequence[int], models: dict, names: 
     def pct(recall):  # a BOP recall (0..1) in %, the table's one scale
         return 100.0 * float(recall) if math.isfinite(recall) else None
 
+    from kppaf_core.evaluation.evaluate import DETECTION_COLUMN
+
+    diagnostics = result.diagnostics() if scores else {}
     rows = [S.AucRow(key=key, name="mean" if key == "mean" else names.get(int(key), f"obj {key}"),
                      add=v["ADD"], adds=v["ADD-S"], proj2d=v["2D"], mssd=pct(v["MSSD"]), mspd=pct(v["MSPD"]),
-                     n=int(v["n"])) for key, v in table.items()]
+                     detected=v[DETECTION_COLUMN] if math.isfinite(v[DETECTION_COLUMN]) else None, n=int(v["n"]),
+                     depth_ratio=diagnostics.get(key, {}).get("median_depth_ratio"),
+                     keypoint_err_px=diagnostics.get(key, {}).get("keypoint_median_err_px", []))
+            for key, v in table.items()]
     markdown = format_table({"paf": table}, names).split("\n\nBOP")[0].rstrip() + "\n" if table else ""
     panels = []
     for metric in S.CURVE_METRICS:  # the registry's AuC metrics, on their AuC ranges
@@ -177,6 +220,34 @@ def summary(scores: Sequence, image_widths: Sequence[int], models: dict, names: 
                                    curves=curves))
     return S.Summary(complete=complete, scored=scored, num_frames=num_frames, table=rows, markdown=markdown,
                      curves=panels)
+
+
+def summary_frames(scored: Sequence[tuple[str, Sequence]], models: dict, obj_id: int, metric_name: str,
+                   max_error: float | None = None) -> S.SummaryFrames:
+    """The instances of ``obj_id`` behind a figure of the summary, worst first (a miss is the worst):
+    ``scored`` is ``(frame id, its scores)`` per frame scored; ``max_error``, a curve point's threshold,
+    keeps those counted there (error <= it). ``metric_name``: a registry metric (its name or column).
+
+    Raises:
+        kppaf_core.evaluation.registry.UnknownMetricError: another metric name (a ValueError).
+    """
+    from kppaf_core.evaluation.registry import metric
+
+    m = metric(metric_name)
+    model = models.get(obj_id)
+    found = []
+    if model is not None:
+        for frame_id, scores in scored:
+            for s in scores:
+                if s.obj_id != obj_id:
+                    continue
+                e = m.error(s, model)
+                if max_error is not None and not e <= max_error:
+                    continue
+                found.append((-e if not math.isnan(e) else math.inf, frame_id, s.gt_id, e))
+    found.sort()
+    return S.SummaryFrames(obj_id=obj_id, metric=m.name, max_error=max_error, instances=[
+        S.InstanceRef(frame_id=fid, gt_id=g, error=e if math.isfinite(e) else None) for _, fid, g, e in found])
 
 
 Computed = tuple[S.Prediction, FrameStats, list, object]  # prediction, stats, scores, anything else (maps)
@@ -247,6 +318,11 @@ class ScoreBoard:
         """frame id -> stats of every frame scored so far (a copy)."""
         with self._lock:
             return {fid: done[1] for fid, done in self._done.items()}
+
+    def scored_frames(self) -> list[tuple[str, list]]:
+        """``(frame id, its scores)`` of every frame scored so far, in the order they were scored."""
+        with self._lock:
+            return [(ref.id, scores) for ref, scores in self._scores.values()]
 
     def scored(self) -> tuple[list[FrameRef], list]:
         """The frames scored so far, in the order they were scored (``refs`` order, but for the frames the

@@ -101,8 +101,8 @@ def test_sort_by_error_puts_the_frames_scored_so_far_first(tmp_path, root, refer
     assert sorted(got) == sorted(ids)  # each frame once
     scored = by_error[:4]
     assert {f["id"] for f in scored} == set(shifted) and not any(f["scored"] for f in by_error[4:])
-    keys = [(0 if f["failed"] > 0 else 1, -f["failed"], -(f["error"] if f["error"] is not None else -1.0))
-            for f in scored]
+    keys = [(-(float("inf") if f["missed"] else f["error"] if f["error"] is not None else -1.0), -f["failed"])
+            for f in scored]  # the worst error first (a miss the worst of all), then more failures
     assert keys == sorted(keys)
     assert {f["id"] for f in scored[:2]} == {ids[900], ids[1049]} and all(f["failed"] == 5 for f in scored[:2])
     assert scored[-1]["id"] == ids[3] and scored[-1]["failed"] == 0 and scored[-1]["error"] == pytest.approx(0, abs=1e-6)

@@ -40,7 +40,7 @@ export function segment(ctx, a, b) {
   ctx.stroke();
 }
 
-const LABEL_H = 16;
+const LABEL_H = 18;
 
 function overlaps(a, b) {
   return a[0] < b[0] + b[2] && b[0] < a[0] + a[2] && a[1] < b[1] + b[3] && b[1] < a[1] + a[3];
@@ -50,7 +50,7 @@ function overlaps(a, b) {
  * just above it), then rows further up and down in turn, inside the canvas. Items: {text, anchor, ...};
  * returns them with rect = [x, y, w, h]. */
 export function layoutLabels(ctx, items) {
-  ctx.font = "12px system-ui, sans-serif";
+  ctx.font = "13px system-ui, sans-serif";
   const W = ctx.canvas.width, H = ctx.canvas.height;
   const placed = [];
   for (const it of items) {
@@ -68,17 +68,22 @@ export function layoutLabels(ctx, items) {
   return placed;
 }
 
-/** Draw a label placed by layoutLabels: dark box, optional colour swatch, text; a thin line back to its
- * anchor when it had to move away from it. */
+/** Draw a label placed by layoutLabels: dark box, optional colour swatch, text; a leader line in the
+ * swatch's colour (its instance's) from the box to a dot at its anchor. */
 export function drawPlacedLabel(ctx, it) {
   const [x, y, w, h] = it.rect;
-  if (Math.abs(y + h + 2 - it.anchor[1]) > h || Math.abs(x - it.anchor[0]) > 4) {
-    ctx.strokeStyle = it.swatch || it.colour;
-    ctx.lineWidth = 1;
-    segment(ctx, [x + 4, y + (y < it.anchor[1] ? h : 0)], it.anchor);
-  }
-  ctx.font = "12px system-ui, sans-serif";
-  ctx.fillStyle = "rgba(0,0,0,0.72)";
+  ctx.strokeStyle = it.swatch || it.colour;
+  ctx.fillStyle = it.swatch || it.colour;
+  ctx.lineWidth = 1.5;
+  ctx.setLineDash([]);
+  const fromY = y + (y + h / 2 < it.anchor[1] ? h : 0);
+  const fromX = Math.min(Math.max(x + 4, it.anchor[0]), x + w - 4);
+  segment(ctx, [fromX, fromY], it.anchor);
+  ctx.beginPath();
+  ctx.arc(it.anchor[0], it.anchor[1], 2.5, 0, 2 * Math.PI);
+  ctx.fill();
+  ctx.font = "13px system-ui, sans-serif";
+  ctx.fillStyle = "rgba(0,0,0,0.78)";
   ctx.fillRect(x, y, w, h);
   let tx = x + 3;
   if (it.swatch) {

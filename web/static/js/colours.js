@@ -16,6 +16,15 @@ export function instColour(i) { return rgb(C.palette[i % C.palette.length]); }
 /** CSS colour of a ground truth without an estimate. */
 export function gtColour() { return rgb(C.ground_truth); }
 
+/** CSS colour of the ground truth of an object no model of the session predicts ("not a trained object"). */
+export function untrainedColour() { return "rgb(140,140,140)"; }
+
+/** CSS colour of an estimate's label when PnP gave it no pose. */
+export function noPoseColour() { return "rgb(190,190,190)"; }
+
+/** CSS colour of the PAF arrows (all edges: the edge choice picks one; the skeleton is the instance's colour). */
+export function pafColour() { return "rgb(150,230,255)"; }
+
 export function passColour() { return rgb(C.passed); }
 
 export function failColour() { return rgb(C.failed); }

@@ -162,6 +162,22 @@ export function onKey(ev) {
   if (next >= 0 && next < S.frames.length && next !== S.current) selectFrame(next);
 }
 
+/** Show frame `id`: select it in the list (further pages fetched for it), the object filter cleared when
+ * the filter leaves it out. */
+export async function openFrame(id) {
+  let idx = await findListed(id);
+  if (idx < 0 && $("obj-filter").value) {
+    $("obj-filter").value = "";
+    await loadFrames({ reset: true });
+    idx = await findListed(id);
+  }
+  if (idx >= 0) {
+    await selectFrame(idx);
+    highlight();
+    $("view").scrollIntoView({ block: "nearest" });
+  }
+}
+
 async function selectFrame(i) {
   S.current = i;
   highlight();
@@ -174,6 +190,8 @@ async function selectFrame(i) {
     if (!$("obj-filter").value) followObjects(overlay.frame.obj_ids);
     S.overlay = overlay;
     S.image = image;
+    S.isolated = null;
+    $("isolated").textContent = "";
     S.prediction = overlay.prediction;
     S.heat.key = null;
     S.paf.key = null;

@@ -41,7 +41,7 @@ function colourHeat(maps, bitmaps) {
 export async function loadHeatmap(id) {
   if (!checked("layer-heatmap") || !S.overlay.maps.length) return;
   const sel = $("heatmap-channel").value;
-  const key = `${id}|${sel}|${S.scale}`;
+  const key = `${id}|${sel}|${S.scale}|${$("obj-filter").value}`;
   if (S.heat.key === key) return;
   const parts = mapObjects(sel);
   const bitmaps = await tracked(Promise.all(parts.map(([m, k]) =>

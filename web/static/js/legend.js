@@ -1,9 +1,10 @@
 // The legend beneath the canvas: what the colours of every layer that is on mean (heatmap scale, the PAF's
 // edge colours or colour wheel, keypoint colours, instances and their ground truths, axes, pass and fail).
 
-import { axisColour, edgeColour, failColour, gtColour, instColour, keypointColour, passColour } from "./colours.js";
-import { mapObjects } from "./maps.js";
-import { $, S, checked, el } from "./state.js";
+import { axisColour, failColour, gtColour, instColour, keypointColour, noPoseColour, pafColour, passColour,
+  untrainedColour } from "./colours.js";
+import { untrained } from "./ground_truth.js";
+import { $, S, checked, el, objectShown } from "./state.js";
 
 function swatch(colour, text, cls) {
   const key = el("span", { class: "key" });
@@ -19,21 +20,16 @@ function row(name, ...parts) {
   return r;
 }
 
-/** Objects whose maps the channel choice `sel` shows, on the current frame. */
-function objectsOf(sel) {
-  return mapObjects(sel).map(([m, ch]) => [S.objects[m.obj_id], ch]).filter(([o]) => o);
-}
-
-const LAYER_INPUTS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-axes",
-  "layer-gt", "layer-metrics"];
+const LAYER_INPUTS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-contour",
+  "pose-box", "pose-axes", "layer-gt", "layer-untrained", "layer-kperr", "layer-metrics"];
 let shownKey = null;
 
 /** What the legend depends on: the layers that are on, the PAF choices, the estimates and what they matched. */
 function legendKey() {
   const p = S.prediction;
   return JSON.stringify([LAYER_INPUTS.map(checked), $("paf-style").value, $("paf-edge").value,
-    p.instances.map((i) => [i.index, i.obj_id, i.matched_gt_id]), p.peaks.map((pl) => pl.obj_id),
-    p.ground_truth.length]);
+    $("obj-filter").value, p.instances.map((i) => [i.index, i.obj_id, i.matched_gt_id]), p.peaks.map((pl) => pl.obj_id),
+    p.ground_truth.map((g) => [g.gt_id, g.covered, g.matched])]);
 }
 
 /** Rebuild the legend when what it shows changed (render() calls it on every redraw, slider drags included). */
@@ -54,18 +50,13 @@ export function renderLegend() {
         el("span", {}, " hue = direction in the image (red: right, yellow: down-right, cyan: left, blue: up-left); "
           + "opacity = strength")));
     } else {
-      const parts = [];
-      for (const [o, e] of objectsOf($("paf-edge").value)) {
-        const edges = e === null ? o.edges.map((_, k) => k) : [e];
-        parts.push(el("span", {}, `${o.name}: `),
-          ...edges.map((k) => swatch(edgeColour(o.obj_id, k), `${k} (${o.edges[k][0]}-${o.edges[k][1]})`)));
-      }
-      box.append(row("PAF arrows, by edge (as the skeleton's edges)", ...parts));
+      box.append(row("PAF arrows", swatch(pafColour(), "the field's direction, length = strength (the edge " +
+        "choice shows one edge)")));
     }
   }
   if (checked("layer-peaks") && S.info.has_maps) {
     const parts = [];
-    const seen = new Set(S.prediction.peaks.map((p) => p.obj_id));
+    const seen = new Set(S.prediction.peaks.map((p) => p.obj_id).filter(objectShown));
     for (const oid of seen) {
       const o = S.objects[oid];
       if (!o) continue;
@@ -74,7 +65,8 @@ export function renderLegend() {
     }
     box.append(row("peaks, by keypoint", ...parts));
   }
-  const insts = S.prediction.instances;
+  const insts = S.prediction.instances.filter((i) => objectShown(i.obj_id));
+  const gts = S.prediction.ground_truth.filter((g) => objectShown(g.obj_id));
   if ((checked("layer-pose") || checked("layer-skeleton")) && insts.length) {
     const parts = insts.map((i) => {
       const o = S.objects[i.obj_id];
@@ -83,18 +75,33 @@ export function renderLegend() {
     });
     box.append(row("estimates", ...parts));
   }
-  if (checked("layer-skeleton") && S.info.has_maps && insts.length) {
-    box.append(row("skeleton", el("span", {}, "dots: keypoints in the estimate's colour, "),
-      swatch("#000", "PnP outlier"), el("span", {}, "; lines: edge colours as the PAF arrows")));
+  if ((checked("layer-pose") || checked("layer-skeleton")) && insts.length) {
+    const parts = [];
+    if (checked("layer-pose")) {
+      if (checked("pose-contour")) parts.push(swatch("#ddd", "contour (thick)", "solid"));
+      if (checked("pose-box")) parts.push(swatch("#ddd", "3D box", "dotted"));
+    }
+    if (checked("layer-skeleton") && S.info.has_maps) parts.push(swatch("#ddd", "skeleton (thin, dots)", "thin"),
+      swatch("#000", "PnP outlier keypoint"));
+    if (checked("layer-gt")) parts.push(swatch("#ddd", "ground truth", "dashed"));
+    box.append(row("line styles (each in its instance's colour)", ...parts));
+  }
+  if (checked("layer-kperr") && gts.some((g) => g.diagnostics && g.diagnostics.keypoint_truth.length)) {
+    box.append(row("keypoint errors", el("span", {}, "ring: true projection, arrow to the estimate's keypoint")));
   }
   if (checked("layer-pose") && checked("pose-axes") && insts.length) {
     box.append(row("axes", swatch(axisColour(0), "x"), swatch(axisColour(1), "y"), swatch(axisColour(2), "z")));
   }
-  if (checked("layer-gt") && S.prediction.ground_truth.length) {
+  if (checked("layer-gt") && gts.some((g) => !untrained(g))) {
     box.append(row("ground truth (dashed)", el("span", {}, "in its estimate's colour, joined to it by a dotted line; "),
-      swatch(gtColour(), "no estimate", "dashed")));
+      swatch(gtColour(), "missed target (no estimate)", "dashed")));
   }
-  if (checked("layer-metrics") && S.prediction.ground_truth.length) {
-    box.append(row("labels", swatch(passColour(), "pass"), swatch(failColour(), "fail or no estimate")));
+  if (checked("layer-gt") && checked("layer-untrained") && gts.some(untrained)) {
+    box.append(row("not a trained object", swatch(untrainedColour(), "ground truth no model predicts (never a miss)",
+      "dotted")));
+  }
+  if (checked("layer-metrics") && (gts.length || insts.length)) {
+    box.append(row("labels", swatch(passColour(), "pass"), swatch(failColour(), "fail, miss or false positive"),
+      swatch(noPoseColour(), "no pose")));
   }
 }

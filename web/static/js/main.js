@@ -4,9 +4,9 @@ import { getJSON, tracked } from "./api.js";
 import { setColours } from "./colours.js";
 import { buildSliders, followObjects } from "./decoder.js";
 import { loadFrames, loadMore, onKey, onListScroll } from "./frames.js";
-import { showThresholds } from "./metrics.js";
+import { instanceAt, isolate, showThresholds } from "./metrics.js";
 import { $, S, el, setStatus } from "./state.js";
-import { loadSummary } from "./summary.js";
+import { loadSummary, watchSummary } from "./summary.js";
 import { refreshMaps, render, renderPanels } from "./view.js";
 
 function buildChannelSelects() {
@@ -21,6 +21,24 @@ function buildChannelSelects() {
     paf.append(el("option", { value: `${o.obj_id}:all` }, `${o.name}: all edges`));
     o.edges.forEach(([a, b], e) => paf.append(el("option", { value: `${o.obj_id}:${e}` }, `${o.name}: edge ${e} (${a}-${b})`)));
   }
+}
+
+// Layer presets: the checkboxes each sets (the others off).
+const LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-contour", "pose-box",
+  "pose-axes", "layer-gt", "layer-untrained", "layer-kperr", "layer-metrics"];
+export const PRESETS = {
+  maps: ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton"],
+  poses: ["layer-pose", "pose-contour", "pose-box", "pose-axes", "layer-gt", "layer-untrained", "layer-metrics"],
+  errors: ["layer-skeleton", "layer-pose", "pose-contour", "layer-gt", "layer-kperr", "layer-metrics"],
+  everything: LAYERS,
+};
+
+function applyPreset(name) {
+  const on = new Set(PRESETS[name] || []);
+  if (!PRESETS[name]) return;
+  for (const id of LAYERS) $(id).checked = on.has(id);
+  refreshMaps();
+  renderPanels();
 }
 
 async function poll() {
@@ -51,16 +69,35 @@ async function init() {
   buildSliders();
   showThresholds();
   for (const id of ["layer-heatmap", "heatmap-channel", "layer-paf", "paf-style", "paf-edge"]) {
-    $(id).addEventListener("change", () => refreshMaps());
+    $(id).addEventListener("change", () => { $("preset").value = ""; refreshMaps(); });
   }
   for (const id of ["layer-peaks", "layer-skeleton", "layer-pose", "pose-contour", "pose-box", "pose-axes",
-    "layer-gt", "gt-outline", "layer-metrics", "layer-timings"]) {
-    $(id).addEventListener("change", () => { render(); renderPanels(); });
+    "layer-gt", "gt-outline", "layer-untrained", "layer-kperr", "layer-metrics", "layer-timings"]) {
+    $(id).addEventListener("change", () => { $("preset").value = ""; render(); renderPanels(); });
   }
+  $("preset").addEventListener("change", () => applyPreset($("preset").value));
+  // The object filter filters the list, its badges (the server counts that object's instances alone) and
+  // what is drawn of the frame.
   filter.addEventListener("change", () => {
     if (filter.value) followObjects([parseInt(filter.value, 10)]);
+    S.isolated = null;
+    $("isolated").textContent = "";
     loadFrames({ reset: true });
+    refreshMaps();
+    renderPanels();
   });
+  // A click on an instance isolates it (others dimmed); a click on it again, elsewhere or Esc shows all.
+  $("view").addEventListener("click", (ev) => {
+    const r = $("view").getBoundingClientRect();
+    const hit = instanceAt(ev.clientX - r.left, ev.clientY - r.top);
+    isolate(hit);
+    render();
+    renderPanels();
+  });
+  document.addEventListener("keydown", (ev) => {
+    if (ev.key === "Escape" && S.isolated) { isolate(null); render(); renderPanels(); }
+  });
+  watchSummary();
   $("frame-list").addEventListener("scroll", onListScroll, { passive: true });
   $("more-frames").addEventListener("click", () => loadMore());
   // A new order starts at its top: sorted by error, the first failure is selected and in view.

@@ -1,10 +1,11 @@
 // The network maps of the frame (overlay.maps): which to load for a channel choice, and how to place them.
 
-import { S } from "./state.js";
+import { S, objectShown } from "./state.js";
 
-/** "max"/"all" -> every object with maps; "OBJ:x" -> that object: [[mapInfo, channel or null], ...]. */
+/** "max"/"all" -> every object with maps (that the object filter shows); "OBJ:x" -> that object:
+ * [[mapInfo, channel or null], ...]. */
 export function mapObjects(sel) {
-  const infos = S.overlay ? S.overlay.maps : [];
+  const infos = (S.overlay ? S.overlay.maps : []).filter((m) => objectShown(m.obj_id));
   if (sel === "max" || sel === "all") return infos.map((m) => [m, null]);
   const [oid, which] = sel.split(":");
   const m = infos.find((x) => String(x.obj_id) === oid);

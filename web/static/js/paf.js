@@ -1,11 +1,11 @@
-// Overlay layer "PAF": the /paf PNGs (R, G = 128 + 127 v, B = the edge's index) as arrows per cell, each in
-// its edge's colour (the skeleton's), or as angle colours (the legend shows their colour wheel).
+// Overlay layer "PAF": the /paf PNGs (R, G = 128 + 127 v, B = the edge's index) as arrows per cell, in one
+// colour (the edge choice picks an edge), or as angle colours (the legend shows their colour wheel).
 
 import { loadBitmap, tracked } from "./api.js";
 import { segment } from "./canvas.js";
-import { edgeColour } from "./colours.js";
+import { pafColour } from "./colours.js";
 import { mapObjects, mapTransform } from "./maps.js";
-import { $, S, checked } from "./state.js";
+import { $, S, checked, objectShown } from "./state.js";
 
 function hsvToRgb(h, s, v) {
   const i = Math.floor(h * 6), f = h * 6 - i, p = v * (1 - s), q = v * (1 - f * s), t = v * (1 - (1 - f) * s);
@@ -45,7 +45,7 @@ function pafField(m, bitmap) {
 export async function loadPaf(id) {
   if (!checked("layer-paf") || !S.overlay.maps.length) return;
   const sel = $("paf-edge").value;
-  const key = `${id}|${sel}`;
+  const key = `${id}|${sel}|${$("obj-filter").value}`;
   if (S.paf.key === key) return;
   const parts = mapObjects(sel);
   const bitmaps = await tracked(Promise.all(parts.map(([m, e]) =>
@@ -59,6 +59,7 @@ export function drawPaf(ctx) {
   const s = S.scale;
   const style = $("paf-style").value;
   for (const f of S.paf.fields) {
+    if (!objectShown(f.m.obj_id)) continue;
     if (style === "angle") {
       ctx.save();
       ctx.setTransform(...mapTransform(f.m, s));
@@ -69,12 +70,13 @@ export function drawPaf(ctx) {
     }
     const A = f.m.A_img_map;
     const cell = Math.hypot(A[0][0], A[1][0]);
-    ctx.lineWidth = 1.5 / s;
+    ctx.lineWidth = 1.2 / s;
+    ctx.strokeStyle = pafColour();
+    ctx.globalAlpha = 0.75;
     for (let i = 0; i < f.h; i++) {
       for (let j = 0; j < f.w; j++) {
         const n = i * f.w + j;
         if (f.mag[n] < 0.15) continue;
-        ctx.strokeStyle = edgeColour(f.m.obj_id, f.edge[n]);
         const x = A[0][0] * j + A[0][1] * i + A[0][2], y = A[1][0] * j + A[1][1] * i + A[1][2];
         const len = 0.9 * cell * f.mag[n];
         const dx = (f.vx[n] / f.mag[n]) * len, dy = (f.vy[n] / f.mag[n]) * len;
@@ -86,5 +88,6 @@ export function drawPaf(ctx) {
         segment(ctx, [x1, y1], [x1 - hl * Math.cos(ang + 0.5), y1 - hl * Math.sin(ang + 0.5)]);
       }
     }
+    ctx.globalAlpha = 1;
   }
 }

@@ -1,20 +1,17 @@
-// Overlay layer "skeleton": each predicted instance's keypoints in its colour (PnP outliers filled black
-// once posed) and its PAF edges, each in the edge's colour (the PAF arrows' colours).
+// Overlay layer "skeleton": each predicted instance's keypoints and PAF edges in its colour, thin solid lines
+// (PnP outliers filled black once posed).
 
-import { edgeColour, instColour } from "./colours.js";
+import { instColour } from "./colours.js";
 import { segment } from "./canvas.js";
-import { S, checked } from "./state.js";
+import { S, alphaOf, checked } from "./state.js";
 
-/** Keypoints (null = missing) and edges; opts.dashed: the ground truth's style, all in `colour`;
- * otherwise each edge in its edge colour (opts.objId) and the keypoints in `colour`. */
+/** Keypoints (null = missing) and edges in `colour`; opts.dashed: the ground truth's style. */
 export function drawSkeleton(ctx, kps, edges, colour, opts) {
   const s = S.scale;
-  ctx.lineWidth = (opts.dashed ? 1.5 : 2.5) / s;
+  ctx.lineWidth = (opts.dashed ? 1.2 : 1.5) / s;
   ctx.setLineDash(opts.dashed ? [5 / s, 4 / s] : []);
-  edges.forEach(([a, b], e) => {
-    ctx.strokeStyle = opts.dashed ? colour : edgeColour(opts.objId, e);
-    segment(ctx, kps[a], kps[b]);
-  });
+  ctx.strokeStyle = colour;
+  edges.forEach(([a, b]) => segment(ctx, kps[a], kps[b]));
   ctx.setLineDash([]);
   ctx.strokeStyle = colour;
   kps.forEach((p, k) => {
@@ -35,6 +32,10 @@ export function drawSkeleton(ctx, kps, edges, colour, opts) {
 export function drawSkeletons(ctx, inst) {
   const obj = S.objects[inst.obj_id];
   if (!checked("layer-skeleton") || !obj || !inst.keypoints.length) return;
+  const a = alphaOf(inst.obj_id, inst.index, inst.matched_gt_id);
+  if (!a) return;
+  ctx.globalAlpha = a;
   drawSkeleton(ctx, inst.keypoints, obj.edges, instColour(inst.index),
     { inliers: inst.inliers, posed: !!inst.pose, objId: inst.obj_id });
+  ctx.globalAlpha = 1;
 }

@@ -7,6 +7,7 @@ import { renderLegend } from "./legend.js";
 import { drawMetricLabels, renderMetricsTable } from "./metrics.js";
 import { drawPaf, loadPaf } from "./paf.js";
 import { drawPeaks } from "./peaks.js";
+import { drawKeypointErrors } from "./kp_errors.js";
 import { drawInstancePose } from "./pose.js";
 import { drawSkeletons } from "./skeleton.js";
 import { $, S, hooks, setStatus } from "./state.js";
@@ -21,17 +22,17 @@ export function render() {
   imageTransform(ctx);
   ctx.imageSmoothingEnabled = S.scale < 2;
   ctx.drawImage(S.image, -0.5, -0.5, S.overlay.width, S.overlay.height);
-  // Image-space layers (maps beneath, then ground truth, instances, peaks), then screen-space labels; the
-  // timings and the legend are beside the image, never over it.
+  // Image-space layers from the bottom: the maps, the peaks, the ground truth, the skeletons, the poses,
+  // the keypoint error vectors; then screen-space labels on top. The timings and the legend are beside the
+  // image, never over it.
   drawHeatmap(ctx);
   drawPaf(ctx);
   imageTransform(ctx);
-  drawGroundTruth(ctx);
-  for (const inst of S.prediction.instances) {
-    drawInstancePose(ctx, inst);
-    drawSkeletons(ctx, inst);
-  }
   drawPeaks(ctx);
+  drawGroundTruth(ctx);
+  for (const inst of S.prediction.instances) drawSkeletons(ctx, inst);
+  for (const inst of S.prediction.instances) drawInstancePose(ctx, inst);
+  drawKeypointErrors(ctx);
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   drawMetricLabels(ctx);
   renderLegend();
@@ -43,6 +44,8 @@ export function renderPanels() {
   renderMetricsTable();
   renderTimingsTable();
 }
+
+hooks.rerender = () => { render(); renderPanels(); };
 
 /** Load the network maps the map layers need for the current frame, then redraw. */
 export async function refreshMaps() {
