@@ -131,7 +131,12 @@ def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "
             symmetric = oid in M.symmetric_ids(convention)
         diameter = float(info.diameter_mm) if info else float(M_diameter(pts))
         render_model = None
-        if renderable:
+        if renderable and len(mesh.faces) == 0:
+            # YCB-Video folders often hold points.xyz alone for some classes: nothing to render, so VSD skips
+            # this object's instances (as it skips those of frames without depth); the rest is scored.
+            _LOG.warning("obj_id %d: its model %s has points and no faces: its instances' VSD is not scored",
+                         oid, _model_file(dataset, oid))
+        elif renderable:
             from kppaf_core.data.render import RenderModel
 
             render_model = RenderModel.from_mesh(mesh)
@@ -142,6 +147,14 @@ def object_models(dataset, obj_ids: Iterable[int], *, convention: Convention = "
                                   keypoints_mm=None if spec is None else np.asarray(spec.xyz_mm, np.float64),
                                   keypoint_symmetries=kp_syms)
     return models
+
+
+def _model_file(dataset, obj_id: int) -> str:
+    """The model file of ``obj_id`` for messages (the dataset's own reader's name of it, where it has one)."""
+    try:
+        return str(dataset.model_path(obj_id))
+    except Exception:  # a message must not fail: any reader's error is reported where the model is read
+        return "(model)"
 
 
 def M_diameter(pts: np.ndarray) -> float:
@@ -466,8 +479,12 @@ def format_table(tables: dict[str, dict[str, dict[str, float]]], names: dict[int
             lines.append(f"| {label} | {vals} |")
         total = first.get("mean", {})
         if "n_vsd" in total and 0 < total["n_vsd"] < total["n"]:
-            lines += ["", f"VSD (and AR) over the {total['n_vsd']} of {total['n']} instances whose frames have a "
-                          "depth image."]
+            unrendered = [names.get(int(k), f"obj {k}") for k, v in first.items()
+                          if k != "mean" and v.get("n_vsd") == 0]
+            lines += ["", f"VSD over {total['n_vsd']} of {total['n']} instances (and AR over the same): the others' "
+                          "frames have no depth image"
+                      + (f", or their object no mesh to render (points only: {', '.join(unrendered)})"
+                         if unrendered else "") + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -476,6 +476,42 @@ def test_the_shipped_synthetic_model_is_scored_on_the_real_frames(tmp_path):
         assert table[key]["ADD"] == pytest.approx(M.auc_posecnn(np.array(add), M.ADD_AUC_MAX_MM)), key
 
 
+@pytest.mark.skipif(not REAL_YCBV.is_dir(), reason=f"{REAL_YCBV} is absent")
+def test_eval_skips_the_vsd_of_a_points_only_class_and_says_so(tmp_path):
+    """A YCB-Video folder whose 009_gelatin_box (predicted by the model) has points.xyz and no mesh: its
+    instances' VSD is skipped, the others' scored, the table says "VSD over n of N"; and eval prints each
+    object's median depth ratio, which results.json has with the other diagnostics."""
+    import shutil
+
+    root = tmp_path / "ycbv"
+    (root / "data").mkdir(parents=True)
+    for video in ("0000", "0001"):
+        (root / "data" / video).mkdir()
+        for i in (1, 2):
+            for f in (REAL_YCBV / "data" / video).glob(f"{i:06d}-*"):
+                (root / "data" / video / f.name).symlink_to(f)
+    shutil.copytree(REAL_YCBV / "image_sets", root / "image_sets", symlinks=True)
+    for model in (REAL_YCBV / "models").iterdir():
+        (root / "models" / model.name).mkdir(parents=True)
+        for f in model.iterdir():
+            if not (model.name == "009_gelatin_box" and f.name != "points.xyz"):
+                (root / "models" / model.name / f.name).symlink_to(f)
+    frames = tmp_path / "four.txt"
+    frames.write_text("0000/000001\n0000/000002\n0001/000001\n0001/000002\n")
+    result = kppaf("eval", "--dataset", root, "--checkpoint", YCBV_MODEL, "--split", frames, "--out", tmp_path / "eval")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((tmp_path / "eval" / "results.json").read_text())
+    table = doc["tables"]["paf"]
+    assert table["8"]["n_vsd"] == 0 and table["8"]["n"] == 2 and table["8"]["VSD"] is None  # points only
+    assert table["1"]["n_vsd"] == table["1"]["n"] == 2 and table["1"]["VSD"] is not None  # meshes: scored
+    assert table["mean"]["n_vsd"] == 4 and table["mean"]["n"] == 6
+    assert "VSD over 4 of 6 instances" in result.stdout and "points only: 009_gelatin_box" in result.stdout
+    assert "009_gelatin_box" in result.stderr and "points.xyz" in result.stderr and "no faces" in result.stderr
+    ratios = {k: d["median_depth_ratio"] for k, d in doc["diagnostics"].items()}
+    line = next(ln for ln in result.stdout.splitlines() if ln.startswith("median depth ratio"))
+    assert f"002_master_chef_can {ratios['1']:.2f}" in line and f"009_gelatin_box {ratios['8']:.2f}" in line
+
+
 DEMO_BOX = REPO / "keypoint_sets" / "demo_models" / "box.pt"
 
 

@@ -198,7 +198,7 @@ def test_vsd_and_bop_ar_from_rendered_depth(tiny):
     mixed = EvalResult(scores=perfect + far + no_depth, models=models, image_widths=[640]).table()
     assert mixed["1"]["VSD"] == pytest.approx(0.5) and mixed["1"]["n_vsd"] == 2 and mixed["1"]["n"] == 3
     assert np.isfinite(mixed["1"]["AR"])
-    assert "VSD (and AR) over the 2 of 3 instances whose frames have a depth image" in format_table({"paf": mixed})
+    assert "VSD over 2 of 3 instances (and AR over the same): the others' frames have no depth image" in format_table({"paf": mixed})
     none = EvalResult(scores=no_depth, models=models, image_widths=[640]).table()["1"]
     assert np.isnan(none["VSD"]) and none["n_vsd"] == 0
 

@@ -169,7 +169,8 @@ def test_browsing_sorting_and_the_summary(page, page_server):
     wait_idle(page)
     assert "6 frames" in page.inner_text("#frame-count")
 
-    # The summary: the paper's table and three curves drawn by the locally served plotly.
+    # The summary (opened: plotly loads then): the paper's table and three curves drawn by the local plotly.
+    page.click("#summary > summary")
     page.wait_for_function("() => document.querySelectorAll('#auc-table tr').length >= 3", timeout=TIMEOUT_MS)
     table = page.inner_text("#auc-table")
     assert "demo_box" in table and "ADD(-S)" in table and "mean" in table

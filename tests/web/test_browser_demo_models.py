@@ -140,7 +140,7 @@ def test_a_frame_with_several_instances_and_every_layer_on(page, demo_server):
                        for t in labels), (i["index"], labels)
     for g in pred["ground_truth"]:
         if g["metrics"] and g["matched"] is None:
-            assert any(t["text"] == f"gt {g['gt_id']}: no estimate" for t in labels), labels
+            assert any(t["text"] == f"gt {g['gt_id']}: missed (no estimate)" for t in labels), labels
     for a in range(len(labels)):
         for b in range(a):
             ra, rb = labels[a]["rect"], labels[b]["rect"]
@@ -148,8 +148,8 @@ def test_a_frame_with_several_instances_and_every_layer_on(page, demo_server):
             assert apart, (labels[a], labels[b])
     # A legend row for every layer that is on; the timings beside the image.
     rows = page.evaluate("() => [...document.querySelectorAll('#legend .legend-row')].map(r => r.dataset.layer)")
-    for want in ("heatmap", "PAF arrows, by edge (as the skeleton's edges)", "peaks, by keypoint", "estimates",
-                 "skeleton", "axes", "ground truth (dashed)", "labels"):
+    for want in ("heatmap", "PAF arrows", "peaks, by keypoint", "estimates",
+                 "line styles (each in its instance's colour)", "axes", "ground truth (dashed)", "labels"):
         assert want in rows, rows
     assert page.locator("#timings-panel").is_visible()
     page.screenshot(path=str(artifact_path("inspect_demo_all_layers.png")), full_page=True)
@@ -186,10 +186,11 @@ def test_sorting_by_error_selects_the_first_failure_and_the_header_says_what_the
     note = page.inner_text("#dataset-note")
     assert "seed 1000" in note and "held out" in note and "not training data" in note
 
-    # The summary: figures on one scale (%), the plot legends beneath the plot areas.
+    # The summary (opened), as kppaf eval's table; the plot legends beneath the plot areas.
+    page.click("#summary > summary")
     page.wait_for_function("() => document.querySelectorAll('#auc-table tr').length >= 4", timeout=TIMEOUT_MS)
     table = page.inner_text("#auc-table")
-    assert "All figures in %" in table and "MSSD %" in table
+    assert "As kppaf eval" in table and "MSSD" in table and "detected %" in table
     for n in range(3):
         page.wait_for_selector(f"#curve-{n} .legend", timeout=TIMEOUT_MS)
         plot = page.locator(f"#curve-{n} .nsewdrag").first.bounding_box()
