@@ -44,12 +44,18 @@ def _shown(default: str) -> Any:
     return arg(help_behavior_hint=f"(default: {default})")
 
 
+def _optional(without: str) -> Any:
+    """An option that may be left out, and what leaving it out means: ``(optional; default: WORDS)`` in its
+    --help, never a parser placeholder such as None."""
+    return arg(help_behavior_hint=f"(optional; default: {without})")
+
+
 def _needed(when: str) -> Any:
     """An option (or argument) that is required in some uses only: ``(required WHEN)`` in its --help."""
     return arg(help_behavior_hint=f"(required {when})")
 
 
-_STORED = "None, the model's own setting, stored in its checkpoint"
+_STORED = "the model's own setting, stored in its checkpoint"
 REPO_KEYPOINT_SETS = Path(__file__).resolve().parents[2] / "keypoint_sets"
 
 
@@ -73,8 +79,8 @@ def fps(
     centre: Literal["bbox", "mean"] = "bbox",
     samples: int = 100_000,
     units: Units = "auto",
-    name: Annotated[str | None, _shown("the mesh file's stem, or its folder's name for generic stems")] = None,
-    obj_id: Annotated[int | None, _shown("None, no id in the set: kppaf synth gives it the first free one")] = None,
+    name: Annotated[str | None, _optional("the mesh file's stem, or its folder's name for generic stems")] = None,
+    obj_id: Annotated[int | None, _optional("no id in the set: kppaf synth gives it the first free one")] = None,
 ) -> int:
     """Farthest-point sample keypoints on a mesh and write a complete, valid keypoint set.
 
@@ -124,7 +130,7 @@ def validate(
     file: Annotated[Positional[Path], arg(metavar="FILE")],
     /,
     *,
-    mesh: Annotated[Path | None, _shown("None: the file alone")] = None,
+    mesh: Annotated[Path | None, _optional("the file alone")] = None,
     tol_mm: float = 1.0,
     units: Units = "auto",
 ) -> int:
@@ -163,9 +169,9 @@ def export(
     /,
     *,
     format: Literal["bop", "coco", "pvnet", "json"],
-    out: Annotated[Path | None, _shown("print to standard output")] = None,
-    mesh: Annotated[Path | None, _shown("the mesh the set names, relative to the set's folder")] = None,
-    obj_id: Annotated[int | None, _shown("the set's object.obj_id")] = None,
+    out: Annotated[Path | None, _optional("print to standard output")] = None,
+    mesh: Annotated[Path | None, _optional("the mesh the set names, relative to the set's folder")] = None,
+    obj_id: Annotated[int | None, _optional("the set's object.obj_id")] = None,
     units: Literal["mm", "m"] = "mm",
 ) -> int:
     """Export a keypoint set for training: bop (models_info.json entry), coco (keypoints category), pvnet
@@ -207,10 +213,10 @@ def symmetries(
     *,
     samples: int = 20_000,
     seed: int = 0,
-    tol_mm: Annotated[float | None, _shown("1 % of the bounding-box diagonal plus the sampling's own noise")] = None,
+    tol_mm: Annotated[float | None, _optional("1 % of the bounding-box diagonal plus the sampling's own noise")] = None,
     max_n: int = 8,
     units: Units = "auto",
-    apply: Annotated[Path | None, _shown("None: print only")] = None,
+    apply: Annotated[Path | None, _optional("print only")] = None,
     keep: Annotated[tuple[int, ...], _shown("all")] = (),
 ) -> int:
     """Suggest symmetries from the mesh's geometry: n-fold (n = 2..max-n) and continuous rotations about
@@ -275,9 +281,9 @@ def dataset(
     dir: Annotated[Positional[Path], arg(metavar="DIR")],
     /,
     *,
-    split: Annotated[str | None, _shown("every split")] = None,
+    split: Annotated[str | None, _optional("every split")] = None,
     layout: Literal["auto", "bop", "ycbv"] = "auto",
-    to_bop: Annotated[Path | None, _shown("None: the summary only")] = None,
+    to_bop: Annotated[Path | None, _optional("the summary only")] = None,
 ) -> int:
     """Summarise a dataset: splits, scenes, frames, objects and instances per object; or (--to-bop) write a
     BOP copy of a YCB-Video root.
@@ -349,10 +355,10 @@ def train(
     labels: LabelConfig = LabelConfig(),
     optim: Annotated[TrainConfig, arg(name="train")] = TrainConfig(),
     decode: DecodeConfig = DecodeConfig(),
-    extend_to: Annotated[int | None, _shown("None, the run's own number of steps")] = None,
-    split: Annotated[str | None, _shown("None, --train-split")] = None,
+    extend_to: Annotated[int | None, _optional("the run's own number of steps")] = None,
+    split: Annotated[str | None, _optional("--train-split")] = None,
     layout: Literal["auto", "bop", "ycbv"] = "auto",
-    init: Annotated[Path | None, _shown("None, a new network")] = None,
+    init: Annotated[Path | None, _optional("a new network")] = None,
 ) -> int:
     """Train a model on a BOP dataset or a YCB-Video root (original layout) for one or more objects (one
     keypoint set each).
@@ -548,7 +554,7 @@ def _knob(name: str, text: str, kind: type = float) -> Any:
     """The option of a decoder knob: its help names the config field and its range (the config's)."""
     stage, fname = DECODE_KNOBS[name]
     return Annotated[kind | None, arg(help=f"{text} (decode.{stage}.{fname}, in {knob_range(name).text()}).",
-                                      aliases=_KNOB_ALIASES.get(name, ()), help_behavior_hint=f"(default: {_STORED})")]
+                                      aliases=_KNOB_ALIASES.get(name, ()), help_behavior_hint=f"(optional; default: {_STORED})")]
 
 
 @dataclass(frozen=True)
@@ -557,12 +563,12 @@ class DecodeOptions:
     setting. The threshold options are the decoder knobs of kppaf_core.config under their names there
     (DECODE_KNOBS); their ranges are the config's."""
 
-    mode: Annotated[DecodeMode | None, _shown(_STORED)] = None
+    mode: Annotated[DecodeMode | None, _optional(_STORED)] = None
     """paf (peaks grouped with the PAFs), heatmaps (global maxima, the paper's ablation) or paf+heatmaps (the
     PAF grouping, and the heatmaps' instance for an object it finds none of)."""
-    keep: Annotated[Literal["best", "all"] | None, _shown(_STORED)] = None
+    keep: Annotated[Literal["best", "all"] | None, _optional(_STORED)] = None
     """best (one instance per object) or all (several instances of an object per image)."""
-    scales: Annotated[tuple[float, ...] | None, _shown(_STORED)] = None
+    scales: Annotated[tuple[float, ...] | None, _optional(_STORED)] = None
     """Input scales (relative to the training input) whose maps are averaged, e.g. 1 1.5."""
     peak_threshold: _knob("peak_threshold", "The heatmap value a keypoint peak must exceed") = None
     paf_score_threshold: _knob("paf_score_threshold", "A PAF sample supports an edge when PAF . direction exceeds "
@@ -602,14 +608,14 @@ def predict(
     *,
     checkpoint: Path,
     K: Annotated[tuple[float, ...], _needed("with IMAGE")] = (),
-    out: Annotated[Path | None, _shown("IMAGE's name + .kppaf.json in the current folder; with --dataset, "
+    out: Annotated[Path | None, _optional("IMAGE's name + .kppaf.json in the current folder; with --dataset, "
                                        "RUN_DIR/kppaf_DATASET-SPLIT.csv")] = None,
     device: str = "cpu",
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
-    dataset: Annotated[Path | None, _shown("None: predict on IMAGE")] = None,
-    split: Annotated[str | None, _shown("test; YCB-Video: every frame under data/")] = None,
+    dataset: Annotated[Path | None, _optional("predict on IMAGE")] = None,
+    split: Annotated[str | None, _optional("test; YCB-Video: every frame under data/")] = None,
     layout: Literal["auto", "bop", "ycbv"] = "auto",
-    max_frames: Annotated[int | None, _shown("None, every frame")] = None,
+    max_frames: Annotated[int | None, _optional("every frame")] = None,
 ) -> int:
     """Estimate the 6D poses of the trained objects in one RGB image, or (--dataset) in every frame of a
     dataset split.
@@ -743,13 +749,13 @@ def eval_(
     dataset: Path,
     checkpoint: Annotated[Path | None, _needed("unless --results")] = None,
     results: Annotated[Path | None, _needed("unless --checkpoint")] = None,
-    split: Annotated[str | None, _shown("test; YCB-Video: every frame under data/")] = None,
-    out: Annotated[Path | None, _shown("RUN_DIR/eval-SPLIT, or CSV_DIR/eval-CSVNAME-SPLIT for --results")] = None,
+    split: Annotated[str | None, _optional("test; YCB-Video: every frame under data/")] = None,
+    out: Annotated[Path | None, _optional("RUN_DIR/eval-SPLIT, or CSV_DIR/eval-CSVNAME-SPLIT for --results")] = None,
     device: str = "cpu",
     heatmaps_only: Annotated[bool, FlagCreatePairsOff] = False,
-    max_frames: Annotated[int | None, _shown("None, every frame")] = None,
+    max_frames: Annotated[int | None, _optional("every frame")] = None,
     convention: Annotated[Literal["keypoints", "bop", "posecnn"] | None,
-                          _shown("keypoints; posecnn on the original YCB-Video layout")] = None,
+                          _optional("keypoints; posecnn on the original YCB-Video layout")] = None,
     vsd: bool = True,
     min_visib: float = 0.0,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
@@ -980,16 +986,17 @@ def inspect_(
     dataset: Path,
     checkpoint: Annotated[tuple[Path, ...], _shown("none; with neither this nor --results, the ground truth only")]
     = (),
-    results: Annotated[Path | None, _shown("None: the checkpoints' predictions")] = None,
-    split: Annotated[tuple[str, ...], _shown("test if the dataset has it, else all; YCB-Video: every frame under "
-                                             "data/")] = (),
+    results: Annotated[Path | None, _optional("the checkpoints' predictions")] = None,
+    split: Annotated[str | None, _optional("test if the dataset has it, else every split; YCB-Video: every "
+                                           "frame under data/")] = None,
     port: int = 8000,
     host: str = "127.0.0.1",
     device: str = "cpu",
-    max_frames: Annotated[int | None, _shown("None, every frame")] = None,
+    max_frames: Annotated[int | None, _optional("every frame")] = None,
     convention: Annotated[Literal["keypoints", "bop", "posecnn"] | None,
-                          _shown("keypoints; posecnn on the original YCB-Video layout")] = None,
+                          _optional("keypoints; posecnn on the original YCB-Video layout")] = None,
     min_visib: float = 0.0,
+    decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
     layout: Literal["auto", "bop", "ycbv"] = "auto",
 ) -> int:
     """Inspect predictions in the browser: a frame browser (thumbnails, filter by object, failures first,
@@ -1003,8 +1010,8 @@ def inspect_(
         checkpoint: Run folder, checkpoint file or .onnx model (kppaf export-model); give several (one per
             object) to combine models.
         results: A BOP results CSV to inspect instead of running a network (poses only: no maps).
-        split: Splits to browse (YCB-Video: image sets). Split test is limited to the frames of
-            test_targets_bop19.json when the dataset has that file.
+        split: Split to browse (YCB-Video: an image set), as kppaf eval's --split. Split test is limited to
+            the frames of test_targets_bop19.json when the dataset has that file.
         port: Port of the page (0: any free port).
         host: Address to bind; 127.0.0.1 keeps it on this machine.
         device: cpu, cuda or cuda:N.
@@ -1012,18 +1019,26 @@ def inspect_(
         convention: Which objects the ADD column scores with ADD-S: those with symmetries in their keypoint
             set (keypoints), or YCB-V's lists (bop: also 002 and 040; posecnn), as kppaf eval.
         min_visib: Score only the ground truths at least this visible (0.1: BOP 2019's test targets; 0: all).
+        decode: Decoder options in place of the models' own, as kppaf eval's (the page's defaults; its decode
+            debugger starts from them).
         layout: Dataset layout; auto tells them apart by their files.
     """
     if checkpoint and results is not None:
         raise ValueError("give --checkpoint or --results, not both")
+    if not checkpoint and decode != DecodeOptions():
+        raise ValueError("the decoder options need --checkpoint (a results file has poses only, the ground truth "
+                         "none)")
     _check_min_visib(min_visib)
+    decode.apply(DecodeConfig())  # an option out of its range fails here, before anything is loaded
     from kppaf_web.api import create_app
     from kppaf_core.hosts import allowed_hosts_for
 
-    app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=list(split) or None,
+    app = create_app(dataset, checkpoints=list(checkpoint), results=results, splits=[split] if split else None,
                      max_frames=max_frames, device=device, convention=convention, min_visib=min_visib,
                      layout=layout, allowed_hosts=allowed_hosts_for(host))
     insp = app.state.inspector
+    for net in insp.networks.nets:  # before serving: nothing is decoded until the page or its thread asks
+        net.predictor.decode_cfg = decode.apply(net.predictor.decode_cfg)
     shown = {"checkpoints": "predictions of " + ", ".join(map(str, checkpoint)), "results": f"poses of {results}",
              "ground_truth": "ground truth only"}[insp.source]
     objects = ", ".join(f"{insp.names[o]} ({o})" for o in insp.obj_ids) or "none"
@@ -1035,11 +1050,11 @@ def author(
     mesh: Annotated[Positional[Path], arg(metavar="MESH")],
     /,
     *,
-    keypoints: Annotated[Path | None, _shown("None, no file saved automatically")] = None,
+    keypoints: Annotated[Path | None, _optional("no file saved automatically")] = None,
     port: int = 8080,
     host: str = "127.0.0.1",
     units: Units = "auto",
-    write_dir: Annotated[Path | None, _shown("the folder of --keypoints, else the current one")] = None,
+    write_dir: Annotated[Path | None, _optional("the folder of --keypoints, else the current one")] = None,
 ) -> int:
     """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
     against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
@@ -1105,7 +1120,7 @@ def slim(
     /,
     *,
     out: Path,
-    dataset: Annotated[Path | None, _shown("the last RUN's training set")] = None,
+    dataset: Annotated[Path | None, _optional("the last RUN's training set")] = None,
     bn_frames: int = 256,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
@@ -1205,7 +1220,7 @@ def schema(*, out: Annotated[Path, _shown("the repository's keypoint_sets/schema
 
 
 def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
-          json_out: Annotated[Path | None, arg(name="json", help_behavior_hint="(default: None, no file)")] = None,
+          json_out: Annotated[Path | None, arg(name="json", help_behavior_hint="(optional; default: no file)")] = None,
           only: Annotated[tuple[str, ...], _shown("all")] = (),
           gpu: Annotated[bool, FlagCreatePairsOff] = False, device: str = "cuda") -> int:
     """Run the benchmarks: each figure with a baseline measured in the same run, and their ratio.
@@ -1270,14 +1285,93 @@ COMMANDS = {
 }
 
 
+SUMMARIES = {
+    "fps": "farthest-point sample keypoints on a mesh into a complete keypoint set",
+    "validate": "check a keypoint-set file, every problem with its JSON path",
+    "export": "export a keypoint set for training (bop, coco, pvnet, json)",
+    "symmetries": "suggest symmetries from a mesh's geometry, optionally write them into a set",
+    "author": "author a keypoint set in the browser",
+    "dataset": "summarise a BOP or YCB-Video dataset, or write a BOP copy of a YCB-Video root",
+    "synth": "render a synthetic BOP dataset of the objects of keypoint sets",
+    "demo": "the demo: held-out synthetic test set, shipped models, table, overlays, the page",
+    "inspect": "the inspection page: frames, overlays, decode debugger, per-object table",
+    "train": "train a model for one or more objects",
+    "eval": "the paper's per-object table of a model (or of a results CSV) on a split",
+    "predict": "the poses of the trained objects in one image, or in every frame of a split",
+    "slim": "a checkpoint with the weights only (or several runs' weights averaged)",
+    "export-model": "the network as an ONNX file that predicts on its own",
+    "schema": "write (or check) keypoint_sets/schema.json",
+    "bench": "the benchmarks, each with a baseline measured in the same run",
+}
+"""One line per command for ``kppaf --help``, in the README's order (its table of commands)."""
+
+_DESCRIPTION = f"kppaf {__version__}: 6D object pose estimation with keypoints and Part Affinity Fields."
+
+
+def root_help() -> str:
+    """``kppaf --help``: one line per command, in the README's order."""
+    width = max(map(len, SUMMARIES))
+    lines = ["usage: kppaf [-h] COMMAND [OPTIONS]", "", _DESCRIPTION, "", "commands (kppaf COMMAND --help for one's "
+             "options):"]
+    lines += [f"  {name:<{width}}  {text}" for name, text in SUMMARIES.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _required_options(command: str) -> list[str]:
+    """The keyword options of ``command`` that have no default, as its usage line names them."""
+    import inspect
+
+    return [f"--{p.name.replace('_', '-')} {p.name.upper()}"
+            for p in inspect.signature(COMMANDS[command]).parameters.values()
+            if p.kind is p.KEYWORD_ONLY and p.default is p.empty]
+
+
+def _run(argv: list[str] | None) -> Any:
+    return tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="kppaf", description=_DESCRIPTION, args=argv,
+                                                config=(tyro.conf.DisallowNone,))
+
+
+def _subcommand_help(argv: list[str]) -> int:
+    """A subcommand's --help, its usage line naming the required options that tyro folds into
+    ``[COMMAND OPTIONS]`` when the line is long."""
+    import contextlib
+    import io
+
+    class _Captured(io.StringIO):  # tyro draws its boxes and colours by what the real stdout is
+        encoding = sys.stdout.encoding
+        isatty = sys.stdout.isatty
+
+    buf = _Captured()
+    code: Any = 0
+    with contextlib.redirect_stdout(buf):
+        try:
+            _run(argv)
+        except SystemExit as stop:
+            code = stop.code
+    # The config dataclasses' optional fields (config.py has no tyro): the same words as _optional's, padded
+    # to the placeholder's width so that tyro's boxes stay aligned.
+    text = buf.getvalue().replace("(default: None)", "(optional)     ")
+    folded = f"[{argv[0].upper()} OPTIONS]"
+    required = _required_options(argv[0])
+    head, _, rest = text.partition("\n")
+    if folded in head and required:
+        head = head.replace(folded, " ".join(required) + f" [{argv[0].upper()} OPTIONS]", 1)
+    print(head + ("\n" if _ else "") + rest, end="")
+    return int(code or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
     from kppaf_core.objects.keypoint_set import KeypointSetError
 
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] in (["-h"], ["--help"]):
+        print(root_help(), end="")
+        return 0
+    if args and args[0] in COMMANDS and ("-h" in args or "--help" in args):
+        return _subcommand_help(args)
     try:
-        code = tyro.extras.subcommand_cli_from_dict(
-            COMMANDS, prog="kppaf", description=f"kppaf {__version__}: 6D object pose estimation with keypoints "
-            "and Part Affinity Fields.", args=argv)
+        code = _run(argv)
     except KeypointSetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -78,8 +78,8 @@ def test_help_of_the_options_the_issue_names():
         options = predict if command == "predict" else help_options(command)
         for name in DecodeOptions.__dataclass_fields__:
             flag = "--reproj-threshold" if name == "ransac_threshold_px" else "--" + name.replace("_", "-")
-            assert options[flag].endswith("(default: None, the model's own setting, stored in its checkpoint)")
-    assert predict["--out"].endswith("(default: IMAGE's name + .kppaf.json in the current folder; with --dataset, "
+            assert options[flag].endswith("(optional; default: the model's own setting, stored in its checkpoint)")
+    assert predict["--out"].endswith("(optional; default: IMAGE's name + .kppaf.json in the current folder; with --dataset, "
                                      "RUN_DIR/kppaf_DATASET-SPLIT.csv)")
     assert predict["IMAGE"].endswith("(required without --dataset)")
     train = help_options("train")
@@ -87,7 +87,7 @@ def test_help_of_the_options_the_issue_names():
     assert train["--keypoints"].endswith("(required for a new run, unless --init)")
     assert "to_dict()" in subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--help"],
                                          capture_output=True, text=True, timeout=300).stdout
-    assert help_options("fps")["--name"].endswith("(default: the mesh file's stem, or its folder's name for generic "
+    assert help_options("fps")["--name"].endswith("(optional; default: the mesh file's stem, or its folder's name for generic "
                                                   "stems)")
     assert help_options("synth")["--render.distractor-meshes"].endswith("(default: none, the primitive shapes only)")
     assert help_options("bench")["--only"].endswith("(default: all)")
@@ -112,6 +112,52 @@ def test_top_level_help_lists_the_subcommands():
     assert result.returncode == 0
     for command in ("fps", "validate", "export", "symmetries", "dataset", "train", "synth"):
         assert command in result.stdout
+
+
+def test_top_level_help_is_one_line_per_command_in_the_readmes_order():
+    result = kppaf("--help")
+    assert result.returncode == 0 and result.stderr == ""
+    lines = result.stdout.splitlines()
+    assert len(lines) <= len(COMMANDS) + 6
+    listed = [ln.split()[0] for ln in lines if ln.startswith("  ")]
+    readme = list(dict.fromkeys(re.findall(r"^\| `kppaf ([a-z-]+)", (REPO / "README.md").read_text(), flags=re.M)))
+    assert listed == readme and sorted(listed) == sorted(COMMANDS)
+    assert all(len(ln) <= 100 for ln in lines)
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_help_has_no_parser_placeholders_and_its_usage_names_the_required_options(command):
+    """Issue 27 item 8: no {None}|PATH, {None,a,b} or (default: None); "optional" in words; the usage line
+    names the required options tyro folds into [COMMAND OPTIONS]."""
+    import inspect
+
+    result = subprocess.run([sys.executable, "-m", "kppaf_core.cli", command, "--help"], capture_output=True,
+                            text=True, timeout=300, env={**os.environ, "COLUMNS": "100"})
+    assert result.returncode == 0, result.stderr
+    text = result.stdout
+    assert "{None" not in text and "None}" not in text and "(default: None)" not in text, text
+    usage = text.splitlines()[0]
+    for p in inspect.signature(COMMANDS[command]).parameters.values():
+        if p.kind is p.KEYWORD_ONLY and p.default is p.empty:
+            assert "--" + p.name.replace("_", "-") in usage, usage
+    if command in ("eval", "inspect"):
+        assert usage.startswith(f"usage: kppaf {command} [-h] --dataset ")
+
+
+def test_inspect_takes_evals_decoder_options_and_split():
+    ev, ins = help_options("eval"), help_options("inspect")
+    from kppaf_core.cli.main import DecodeOptions
+
+    for name in DecodeOptions.__dataclass_fields__:
+        flag = "--reproj-threshold" if name == "ransac_threshold_px" else "--" + name.replace("_", "-")
+        assert flag in ev and flag in ins and ins[flag] == ev[flag]
+    assert ins["--split"].split()[1] == ev["--split"].split()[1] == "STR"  # one split, as eval's
+    two = kppaf("inspect", "--dataset", REPO, "--split", "test", "train")
+    assert two.returncode == 2 and "Traceback" not in two.stderr
+    bad = kppaf("inspect", "--dataset", REPO, "--checkpoint", DEMO_BOX, "--peak-threshold", "5")
+    assert bad.returncode == 2 and "--peak-threshold 5" in bad.stderr and "Traceback" not in bad.stderr
+    nothing = kppaf("inspect", "--dataset", REPO, "--keep", "all")
+    assert nothing.returncode == 2 and "need --checkpoint" in nothing.stderr
 
 
 def test_readme_main_job_runs(tmp_path):
