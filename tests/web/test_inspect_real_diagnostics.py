@@ -210,6 +210,8 @@ def test_six_instances_readable_isolated_and_with_presets(chromium, model_server
         wait_idle(page, n)
         assert all(page.is_checked(f"#{i}") for i in ("layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton",
                                                        "layer-pose", "layer-gt", "layer-untrained", "layer-kperr"))
+        order = page.evaluate("() => window.kppaf.layerOrder")  # drawn from the bottom up
+        assert order.index("heatmap") < order.index("skeleton") < order.index("pose") < order.index("labels")
         legend = page.inner_text("#legend")
         assert "not a trained object" in legend and "keypoint errors" in legend and "no pose" in legend
         assert page.locator('#legend .legend-row[data-layer^="PAF"]').count() == 1
@@ -233,7 +235,7 @@ def test_six_instances_readable_isolated_and_with_presets(chromium, model_server
         wait_idle(page, n)
         assert "alone" in page.inner_text("#isolated")
         labels_one = page.evaluate("() => window.kppaf.labels")
-        assert len(labels_one) == 1 and len(labels_one) < labels_all or labels_all == 1
+        assert len(labels_one) == 1 < labels_all
         assert _canvas(page) != everything
         page.screenshot(path=str(artifact_path("inspect_real_six_instances_isolated.png")), full_page=True)
         page.keyboard.press("Escape")

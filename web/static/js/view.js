@@ -13,6 +13,16 @@ import { drawSkeletons } from "./skeleton.js";
 import { $, S, hooks, setStatus } from "./state.js";
 import { renderTimingsTable } from "./timings.js";
 
+// The layers from the bottom up: the maps, the peaks, the ground truth, the skeletons, the poses, the keypoint
+// error vectors (in image space), then the labels (in screen space) on top. The timings and the legend are
+// beside the image, never over it.
+const LAYERS = [
+  ["heatmap", drawHeatmap], ["PAF", drawPaf], ["peaks", drawPeaks], ["ground truth", drawGroundTruth],
+  ["skeleton", (ctx) => { for (const inst of S.prediction.instances) drawSkeletons(ctx, inst); }],
+  ["pose", (ctx) => { for (const inst of S.prediction.instances) drawInstancePose(ctx, inst); }],
+  ["keypoint errors", drawKeypointErrors], ["labels", drawMetricLabels, true],
+];
+
 export function render() {
   const cv = $("view");
   const ctx = cv.getContext("2d");
@@ -22,19 +32,13 @@ export function render() {
   imageTransform(ctx);
   ctx.imageSmoothingEnabled = S.scale < 2;
   ctx.drawImage(S.image, -0.5, -0.5, S.overlay.width, S.overlay.height);
-  // Image-space layers from the bottom: the maps, the peaks, the ground truth, the skeletons, the poses,
-  // the keypoint error vectors; then screen-space labels on top. The timings and the legend are beside the
-  // image, never over it.
-  drawHeatmap(ctx);
-  drawPaf(ctx);
-  imageTransform(ctx);
-  drawPeaks(ctx);
-  drawGroundTruth(ctx);
-  for (const inst of S.prediction.instances) drawSkeletons(ctx, inst);
-  for (const inst of S.prediction.instances) drawInstancePose(ctx, inst);
-  drawKeypointErrors(ctx);
-  ctx.setTransform(1, 0, 0, 1, 0, 0);
-  drawMetricLabels(ctx);
+  const drawn = [];
+  for (const [name, draw, screen] of LAYERS) {
+    if (screen) ctx.setTransform(1, 0, 0, 1, 0, 0); else imageTransform(ctx);
+    draw(ctx);
+    drawn.push(name);
+  }
+  hooks.layerOrder = drawn;
   renderLegend();
   hooks.renders += 1;
   hooks.renderedAt = performance.now();
