@@ -193,8 +193,12 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
             raise ValueError("give a dataset root or an Inspector")
         inspector = Inspector(dataset_root, checkpoints=checkpoints, results=results, **kwargs)
     insp = inspector
-    index_html = (STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
     static_files = static_files_of(STATIC)
+    # Every module of the page fetched at once, not level by level as the imports are found.
+    preload = "\n".join(f'<link rel="modulepreload" href="/static/{name}">' for name in static_files
+                         if name.endswith(".js"))
+    index_html = ((STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
+                  .replace("{{modulepreload}}", preload))
     plotly_path = plotly_js()
     hosts = {h.lower() for h in allowed_hosts}
 

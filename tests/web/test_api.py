@@ -681,18 +681,21 @@ def test_fifty_concurrent_clients_all_get_correct_answers(box_root, client, refe
 
 def test_inspect_command_serves_the_page_on_localhost(box_root):
     proc = subprocess.Popen([sys.executable, "-m", "kppaf_core.cli", "inspect", "--dataset", str(box_root),
-                             "--checkpoint", str(BOX_CHECKPOINT), "--split", "train", "test", "--port", "0"],
+                             "--checkpoint", str(BOX_CHECKPOINT), "--split", "test", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     try:
         url, lines = wait_for_url(proc, r"serving the inspection page on (http://127\.0\.0\.1:\d+/)", 120)
         assert url, "".join(lines)
-        assert "6 frames" in "".join(lines) and "demo_box (1)" in "".join(lines)
+        from kppaf_core.data.bop import BopDataset
+
+        n_test = len(list(BopDataset(box_root).frames("test")))  # one split, as kppaf eval's --split
+        assert f"{n_test} frames of split(s) test;" in "".join(lines) and "demo_box (1)" in "".join(lines)
         page = httpx.get(url, timeout=30).text
         assert "<title>kppaf inspect</title>" in page and "/static/app.js" in page
         assert httpx.get(url + "static/app.js", timeout=30).text.startswith("// kppaf inspection page")
         js = httpx.get(url + "vendor/plotly.min.js", timeout=30)
         assert js.status_code == 200 and "plotly" in js.text[:2000].lower() and len(js.content) > 1_000_000
-        assert httpx.get(url + "api/info", timeout=30).json()["num_frames"] == 6
+        assert httpx.get(url + "api/info", timeout=30).json()["num_frames"] == n_test
     finally:
         proc.terminate()
         proc.wait(timeout=30)

@@ -12,16 +12,31 @@ import { refreshMaps, renderPanels } from "./view.js";
 export const PAGE = 200;
 const MAX_LIMIT = 5000; // the server's largest page
 
-/** The frames [offset, offset + count) of the current order, fetched in pages of at most MAX_LIMIT. */
-async function fetchRange(offset, count) {
+function pageQuery(offset, limit) {
   const q = new URLSearchParams({ sort: $("sort").value });
   if ($("obj-filter").value) q.set("obj_id", $("obj-filter").value);
+  q.set("offset", String(offset));
+  q.set("limit", String(limit));
+  return `/api/frames?${q}`;
+}
+
+let prefetched = null; // { url, promise } of the first page, asked for while /api/info loads
+
+/** Ask for the list's first page now (start-up: at the same time as /api/info); the first load takes it. */
+export function prefetchFirstPage() {
+  const url = pageQuery(0, PAGE);
+  prefetched = { url, promise: tracked(getJSON(url)) };
+}
+
+/** The frames [offset, offset + count) of the current order, fetched in pages of at most MAX_LIMIT. */
+async function fetchRange(offset, count) {
   let frames = [];
   let list;
   do {
-    q.set("offset", String(offset + frames.length));
-    q.set("limit", String(Math.min(MAX_LIMIT, count - frames.length)));
-    list = await tracked(getJSON(`/api/frames?${q}`));
+    const url = pageQuery(offset + frames.length, Math.min(MAX_LIMIT, count - frames.length));
+    const early = prefetched && prefetched.url === url ? prefetched.promise : null;
+    prefetched = null;
+    list = await (early || tracked(getJSON(url)));
     frames = frames.concat(list.frames);
   } while (frames.length < count && frames.length < list.total - offset && list.frames.length);
   return { list, frames };

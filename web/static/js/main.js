@@ -3,7 +3,7 @@
 import { getJSON, tracked } from "./api.js";
 import { setColours } from "./colours.js";
 import { buildSliders, followObjects } from "./decoder.js";
-import { loadFrames, loadMore, onKey, onListScroll } from "./frames.js";
+import { loadFrames, loadMore, onKey, onListScroll, prefetchFirstPage } from "./frames.js";
 import { instanceAt, isolate, showThresholds } from "./metrics.js";
 import { $, S, el, setStatus } from "./state.js";
 import { loadSummary, watchSummary } from "./summary.js";
@@ -49,6 +49,7 @@ async function poll() {
 }
 
 async function init() {
+  prefetchFirstPage(); // the list's first page and /api/info at once: the first frame comes sooner
   try {
     S.info = await tracked(getJSON("/api/info"));
   } catch (e) {
