@@ -265,6 +265,15 @@ def test_six_instances_readable_isolated_and_with_presets(chromium, model_server
         page.screenshot(path=str(artifact_path("inspect_real_six_instances_isolated.png")), full_page=True)
         page.keyboard.press("Escape")
         page.wait_for_function("() => !window.kppaf.state.isolated", timeout=TIMEOUT_MS)
+        # A click on the can on the canvas (one of its keypoints) isolates it too; a click beside it, all again.
+        x, y, index = page.evaluate("""() => { const S = window.kppaf.state;
+            const inst = S.prediction.instances.find((i) => i.matched_gt_id !== null);
+            const p = inst.keypoints.find((q) => q); return [(p[0] + 0.5) * S.scale, (p[1] + 0.5) * S.scale, inst.index]; }""")
+        page.locator("#view").click(position={"x": x, "y": y})
+        page.wait_for_function(f"() => window.kppaf.state.isolated && window.kppaf.state.isolated.inst === {index}",
+                               timeout=TIMEOUT_MS)
+        page.locator("#view").click(position={"x": 3, "y": 3})
+        page.wait_for_function("() => !window.kppaf.state.isolated", timeout=TIMEOUT_MS)
         # The object filter filters the overlay too: another object than the can leaves nothing of it drawn.
         n = page.evaluate("() => window.kppaf.renders")
         page.select_option("#obj-filter", str(MUSTARD))

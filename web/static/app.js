@@ -3,6 +3,7 @@
 // no CDN. This entry module only starts them:
 //   state.js (state, DOM helpers), api.js (fetches), colours.js (the server's palette), canvas.js, maps.js,
 //   one module per overlay layer (heatmap.js, paf.js, peaks.js, skeleton.js, pose.js, ground_truth.js,
-//   metrics.js, timings.js), legend.js (what the colours mean), view.js (draws the layers in order),
-//   frames.js (the browser), decoder.js (the decode debugger), summary.js (the AuC table and curves), main.js (start-up).
+//   kp_errors.js, metrics.js, timings.js), legend.js (what the colours mean), view.js (draws the layers in
+//   order), frames.js (the browser), decoder.js (the decode debugger), summary.js (eval's table and the curves,
+//   plotly loaded when the summary is opened), main.js (start-up).
 import "./js/main.js";

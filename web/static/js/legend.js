@@ -4,7 +4,7 @@
 import { axisColour, failColour, gtColour, instColour, keypointColour, noPoseColour, pafColour, passColour,
   untrainedColour } from "./colours.js";
 import { untrained } from "./ground_truth.js";
-import { $, S, checked, el, objectShown } from "./state.js";
+import { $, LAYER_IDS, S, checked, el, objectShown } from "./state.js";
 
 function swatch(colour, text, cls) {
   const key = el("span", { class: "key" });
@@ -20,14 +20,12 @@ function row(name, ...parts) {
   return r;
 }
 
-const LAYER_INPUTS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-contour",
-  "pose-box", "pose-axes", "layer-gt", "layer-untrained", "layer-kperr", "layer-metrics"];
 let shownKey = null;
 
 /** What the legend depends on: the layers that are on, the PAF choices, the estimates and what they matched. */
 function legendKey() {
   const p = S.prediction;
-  return JSON.stringify([LAYER_INPUTS.map(checked), $("paf-style").value, $("paf-edge").value,
+  return JSON.stringify([LAYER_IDS.map(checked), $("paf-style").value, $("paf-edge").value,
     $("obj-filter").value, p.instances.map((i) => [i.index, i.obj_id, i.matched_gt_id]), p.peaks.map((pl) => pl.obj_id),
     p.ground_truth.map((g) => [g.gt_id, g.covered, g.matched])]);
 }

@@ -5,7 +5,7 @@ import { setColours } from "./colours.js";
 import { buildSliders, followObjects } from "./decoder.js";
 import { loadFrames, loadMore, onKey, onListScroll, prefetchFirstPage } from "./frames.js";
 import { instanceAt, isolate, showThresholds } from "./metrics.js";
-import { $, S, el, setStatus } from "./state.js";
+import { $, LAYER_IDS, S, el, setStatus } from "./state.js";
 import { loadSummary, watchSummary } from "./summary.js";
 import { refreshMaps, render, renderPanels } from "./view.js";
 
@@ -24,19 +24,17 @@ function buildChannelSelects() {
 }
 
 // Layer presets: the checkboxes each sets (the others off).
-const LAYERS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-contour", "pose-box",
-  "pose-axes", "layer-gt", "layer-untrained", "layer-kperr", "layer-metrics"];
 export const PRESETS = {
   maps: ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton"],
   poses: ["layer-pose", "pose-contour", "pose-box", "pose-axes", "layer-gt", "layer-untrained", "layer-metrics"],
   errors: ["layer-skeleton", "layer-pose", "pose-contour", "layer-gt", "layer-kperr", "layer-metrics"],
-  everything: LAYERS,
+  everything: LAYER_IDS,
 };
 
 function applyPreset(name) {
   const on = new Set(PRESETS[name] || []);
   if (!PRESETS[name]) return;
-  for (const id of LAYERS) $(id).checked = on.has(id);
+  for (const id of LAYER_IDS) $(id).checked = on.has(id);
   refreshMaps();
   renderPanels();
 }

@@ -169,7 +169,9 @@ export function instanceAt(x, y) {
     if (!objectShown(inst.obj_id)) continue;
     const target = { obj_id: inst.obj_id, inst: inst.index, gt: inst.matched_gt_id };
     consider(inst.keypoints, target);
-    if (inst.pose && inst.pose.in_front) { consider(inst.pose.box, target); for (const c of inst.pose.contour) consider(c, target); }
+    if (!inst.pose || !inst.pose.in_front) continue;
+    consider(inst.pose.box, target);
+    for (const c of inst.pose.contour) consider(c, target);
   }
   for (const g of pred.ground_truth) {
     if (!objectShown(g.obj_id) || g.matched !== null || !g.pose.in_front) continue;

@@ -42,6 +42,11 @@ export function alphaOf(objId, instIndex, gtId) {
   if (!objectShown(objId)) return 0;
   const iso = S.isolated;
   if (!iso) return 1;
-  const hit = (instIndex !== null && iso.inst === instIndex) || (gtId !== null && iso.gt === gtId && iso.obj_id === objId);
+  const hit = (instIndex !== null && iso.inst === instIndex) ||
+    (gtId !== null && iso.gt === gtId && iso.obj_id === objId);
   return hit ? 1 : 0.18;
 }
+
+/** The overlay checkboxes (the presets set them; the legend depends on them), bottom layer first. */
+export const LAYER_IDS = ["layer-heatmap", "layer-paf", "layer-peaks", "layer-skeleton", "layer-pose", "pose-contour",
+  "pose-box", "pose-axes", "layer-gt", "layer-untrained", "layer-kperr", "layer-metrics"];
