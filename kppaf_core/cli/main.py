@@ -1001,8 +1001,9 @@ def inspect_(
 ) -> int:
     """Inspect predictions in the browser: a frame browser (thumbnails, filter by object, failures first,
     keyboard navigation), overlays drawn with each frame's K (heatmaps, PAFs, peaks, skeletons, PnP poses,
-    ground truth, per-instance ADD / ADD-S / 2D / MSSD / MSPD, per-stage timings), a decode debugger that
-    re-runs grouping and PnP on the cached network output, and the per-object AuC table with
+    ground truth, keypoint errors, per-stage timings), per instance ADD / ADD-S / 2D / MSSD / MSPD and why a
+    pose is off (depth ratio, lateral and rotation error, each keypoint's error), a decode debugger that
+    re-runs grouping and PnP on the cached network output, and kppaf eval's per-object table with
     accuracy-threshold curves. Serves http://HOST:PORT until Ctrl-C.
 
     Args:
