@@ -193,8 +193,12 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
             raise ValueError("give a dataset root or an Inspector")
         inspector = Inspector(dataset_root, checkpoints=checkpoints, results=results, **kwargs)
     insp = inspector
-    index_html = (STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
     static_files = static_files_of(STATIC)
+    # Every module of the page fetched at once, not level by level as the imports are found.
+    preload = "\n".join(f'<link rel="modulepreload" href="/static/{name}">' for name in static_files
+                         if name.endswith(".js"))
+    index_html = ((STATIC / "index.html").read_text(encoding="utf-8").replace("{{title}}", html.escape(insp.title))
+                  .replace("{{modulepreload}}", preload))
     plotly_path = plotly_js()
     hosts = {h.lower() for h in allowed_hosts}
 
@@ -340,5 +344,16 @@ def create_app(dataset_root: Path | str | None = None, *, checkpoints: Sequence[
     def summary() -> Response:
         """The per-object AuC table in the paper's format and the accuracy-threshold curves."""
         return _json(insp.summary())
+
+    @app.get("/api/summary/frames", response_model=S.SummaryFrames, responses=_ERRORS)
+    def summary_frames(obj_id: ObjId,
+                       metric: Annotated[str, Query(max_length=40, description="A metric's name or column "
+                                                    "(Info.thresholds, the table's headers).")],
+                       max_error: Annotated[float | None, Query(ge=0, allow_inf_nan=False, description="A curve "
+                                                                "point's threshold: the instances counted there."
+                                                                )] = None) -> Response:
+        """The instances behind a cell of the summary's table (all of an object's, worst first) or a point of
+        a curve (those with an error up to its threshold)."""
+        return _json(insp.summary_frames(obj_id, metric, max_error))
 
     return app
