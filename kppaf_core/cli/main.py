@@ -271,6 +271,72 @@ def symmetries(
     return 0
 
 
+def _md_table(rows: list[dict[str, str]]) -> list[str]:
+    """Rows of equal keys as an aligned text table (header, rule, rows)."""
+    cols = list(rows[0])
+    width = {c: max(len(c), *(len(r[c]) for r in rows)) for c in cols}
+    line = lambda r: "  ".join(r[c].ljust(width[c]) for c in cols).rstrip()  # noqa: E731
+    return [line({c: c for c in cols}), "  ".join("-" * width[c] for c in cols), *(line(r) for r in rows)]
+
+
+def quality(
+    file: Annotated[Positional[Path], arg(metavar="FILE")],
+    /,
+    *,
+    mesh: Annotated[Path | None, _shown("the mesh the set names, relative to the set's folder")] = None,
+    units: Units = "auto",
+    tol_mm: Annotated[float | None, _shown("as kppaf symmetries: 1 % of the bounding-box diagonal plus the sampling's noise")] = None,
+) -> int:
+    """Training foresight: which PAF edges a network trained on this set will not learn, and which
+    keypoints it will confuse, from the mesh's shape symmetries (found as kppaf symmetries finds them,
+    texture ignored) whether or not the set declares them.
+
+    An edge that a symmetry maps onto itself reversed is drawn both ways in training when the network
+    cannot tell the two views apart, and is learnt as zero: dead unless that symmetry is declared.
+
+    Args:
+        file: Keypoint-set JSON.
+        mesh: The object's mesh.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+        tol_mm: Largest mean surface distance of a symmetry, mm.
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.foresight import DECLARE_CONSEQUENCE, foresight, shape_symmetries
+    from kppaf_core.objects.mesh import diameter, load_mesh
+    from kppaf_core.objects.symmetry import continuous_from_bop
+
+    ks = kps.load(file)
+    mesh_path = mesh if mesh is not None else resolve_mesh(file, ks.mesh.file)
+    loaded = load_mesh(mesh_path, ks.mesh.units if mesh is None and units == "auto" else units)
+    found = shape_symmetries(loaded.mesh, tol_mm=tol_mm)
+    f = foresight(ks.xyz(), ks.edges, found, diameter_mm=diameter(loaded.vertices_mm),
+                  declared_discrete=ks.discrete_symmetries(),
+                  declared_continuous=continuous_from_bop([s.model_dump() for s in ks.symmetries_continuous]))
+    names = ks.names()
+    print(f"{file}: training foresight from {mesh_path}'s shape ({len(found)} symmetry suggestion(s), texture "
+          "ignored)")
+    if not f.effects:
+        print("  the shape has no symmetry: no edge is dead, no keypoint is confusable")
+        return 0
+    for row in _md_table(f.rows(names)):
+        print(f"  {row}")
+    if not f.dead_edges:
+        print("no dead edge" + (" (the symmetries that would kill edges are declared)"
+                                if any(e.reversed_edges for e in f.effects) else ""))
+        return 0
+    print(f"dead unless declared: edge(s) {', '.join(map(str, f.dead_edges))}")
+    print("what to do, either:")
+    for e in f.undeclared_with_dead_edges():
+        print(f"  - declare the {e.label} (kppaf symmetries {mesh_path} --apply {file} --keep {e.suggestion + 1}): "
+              f"{DECLARE_CONSEQUENCE}")
+    if f.proposed_edges is not None:
+        print("  - or use this edge graph, which no shape symmetry reverses (12 edges, connected, short ones "
+              f"first): {json.dumps([list(e) for e in f.proposed_edges])}")
+    else:
+        print(f"  - no edge graph avoids them: {f.why_no_proposal}")
+    return 0
+
+
 def dataset(
     dir: Annotated[Positional[Path], arg(metavar="DIR")],
     /,
@@ -1252,6 +1318,7 @@ COMMANDS = {
     "validate": validate,
     "export": export,
     "symmetries": symmetries,
+    "quality": quality,
     "author": author,
     "predict": predict,
     "eval": eval_,

@@ -620,3 +620,25 @@ def test_export_and_onnx_errors_exit_2_with_a_line_naming_the_file(tmp_path):
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(foreign))
     fails(kppaf("eval", "--dataset", tmp_path, "--checkpoint", foreign, "--no-vsd"), "foreign.onnx",
           "without kppaf metadata")
+
+
+def test_quality_names_the_sugar_box_dead_edges_and_the_remedies(tmp_path):
+    ycb_mesh("004_sugar_box")
+    result = kppaf("quality", REPO / "keypoint_sets" / "ycbv" / "004_sugar_box.json")
+    assert result.returncode == 0, result.stderr
+    assert "dead unless declared: edge(s) 1, 3, 5, 7" in result.stdout
+    assert "--keep 1" in result.stdout and "ADD of a textured object" in result.stdout
+    proposed = json.loads(result.stdout.strip().splitlines()[-1].split(": ", 1)[1])
+    assert len(proposed) == 12
+    # The shape-symmetric set declares them: nothing dead.
+    result = kppaf("quality", REPO / "keypoint_sets" / "ycbv" / "shape_symmetric" / "004_sugar_box.json")
+    assert result.returncode == 0 and "no dead edge" in result.stdout
+    # Bad input: one line naming the file, exit 2.
+    bad = tmp_path / "broken.json"
+    bad.write_text("{")
+    for args in ((bad,), (tmp_path / "missing.json",),
+                 (REPO / "keypoint_sets" / "ycbv" / "004_sugar_box.json", "--mesh", bad)):
+        result = kppaf("quality", *args)
+        assert result.returncode == 2, result
+        assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+        assert str(args[-1]) in result.stderr
