@@ -41,25 +41,47 @@ def mesh_ref(loaded: LoadedMesh, keypoint_file: Path | None) -> kps.MeshRef:
     return kps.MeshRef(file=file, sha256=loaded.sha256, units=loaded.file_units)
 
 
-def save_validated(state: AuthoringState, path: Path | str, loaded: LoadedMesh) -> Path:
-    """Validate and save; raises ``KeypointSetError`` (naming ``path`` and every problem) when invalid."""
+class Backups:
+    """Which files this editing session has written: the ``.bak`` of a file is made at the session's first
+    write to it only, so that it holds the file as it was before the session (a real previous version),
+    not the previous autosave a second earlier."""
+
+    def __init__(self) -> None:
+        self._written: set[Path] = set()
+        self._lock = threading.Lock()
+
+    def first_write(self, path: Path) -> bool:
+        """True the first time ``path`` is asked about (then it is counted as written)."""
+        key = Path(os.path.abspath(path))
+        with self._lock:
+            first = key not in self._written
+            self._written.add(key)
+            return first
+
+
+def save_validated(state: AuthoringState, path: Path | str, loaded: LoadedMesh, *,
+                   backups: Backups | None = None) -> Path:
+    """Validate and save; raises ``KeypointSetError`` (naming ``path`` and every problem) when invalid.
+    With ``backups`` the ``.bak`` is written at the session's first write to ``path`` only."""
     path = Path(path)
     try:
         ks = state.to_keypoint_set(mesh_ref(loaded, path))
     except kps.KeypointSetError as err:
         raise kps.KeypointSetError(path, err.problems) from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    kps.save(ks, path)
+    kps.save(ks, path, backup=backups is None or backups.first_write(path))
     return path
 
 
-def save_draft(state: AuthoringState, path: Path | str, loaded: LoadedMesh) -> tuple[Path, list[str]]:
-    """Save whatever the state holds: validated when it is valid, else as a draft (atomic, ``.bak`` kept).
+def save_draft(state: AuthoringState, path: Path | str, loaded: LoadedMesh, *,
+               backups: Backups | None = None) -> tuple[Path, list[str]]:
+    """Save whatever the state holds: validated when it is valid, else as a draft (atomic, ``.bak`` kept,
+    with ``backups`` at the session's first write only).
     Returns the path and the problems that keep it from being valid (empty when valid)."""
     path = Path(path)
     data = state.to_data(mesh_ref(loaded, path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    return kps.save_draft(data, path)
+    return kps.save_draft(data, path, backup=backups is None or backups.first_write(path))
 
 
 def load_validated(path: Path | str) -> kps.KeypointSet:
@@ -109,13 +131,15 @@ class Autosaver:
     """
 
     def __init__(self, state: AuthoringState, path: Path | str, loaded: LoadedMesh, *, delay_s: float = 0.25,
-                 saved: bool = False, on_write: Callable[[], None] | None = None):
+                 saved: bool = False, on_write: Callable[[], None] | None = None,
+                 backups: Backups | None = None):
         if not 0 <= delay_s <= 1.0:
             raise ValueError(f"delay_s should be in [0, 1] (edits must reach the file within a second), got {delay_s}")
         self.state = state
         self.path = Path(path)
         self.loaded = loaded
         self.delay_s = float(delay_s)
+        self.backups = backups
         # The Document last written (documents are immutable); ``saved``: the current one is the file's.
         self._saved_doc: object = state.doc if saved else None
         self.on_write = on_write  # called after every write attempt (e.g. to refresh a status line)
@@ -146,7 +170,7 @@ class Autosaver:
             if doc is self._saved_doc:
                 return  # selection changes bump the revision but are not saved
             try:
-                _, self.last_problems = save_draft(self.state, self.path, self.loaded)
+                _, self.last_problems = save_draft(self.state, self.path, self.loaded, backups=self.backups)
                 self.last_error = None
                 self._saved_doc = doc
                 self.saves += 1

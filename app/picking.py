@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 
 DECIMATE_FROM_FACES = 500_000
 DISPLAY_TARGET_FACES = 250_000
+# The display copy's texture, at most this many pixels a side (the YCB textures are 4096 px; the view seldom
+# shows the object over 1000 px wide), as JPEG: viser re-encodes anything else as PNG on every start.
+DISPLAY_TEXTURE_PX = 2048
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,55 @@ def decimate(mesh: "trimesh.Trimesh", target_faces: int) -> "trimesh.Trimesh":  
     return out
 
 
+def light_texture(mesh: "trimesh.Trimesh", max_px: int) -> "trimesh.Trimesh":  # noqa: F821
+    """A display copy of a textured mesh whose texture is at most ``max_px`` a side and held as a JPEG
+    image (the glTF export viser sends then copies JPEG bytes instead of encoding a PNG). Meshes without a
+    texture are returned as they are."""
+    import io
+
+    import trimesh
+    from PIL import Image
+
+    visual = mesh.visual
+    image = getattr(getattr(visual, "material", None), "image", None)
+    if not isinstance(visual, trimesh.visual.TextureVisuals) or image is None or visual.uv is None:
+        return mesh
+    rgb = image.convert("RGB")
+    if max(rgb.size) > max_px:
+        f = max_px / max(rgb.size)
+        rgb = rgb.resize((max(1, round(rgb.size[0] * f)), max(1, round(rgb.size[1] * f))), Image.BILINEAR)
+    buf = io.BytesIO()
+    rgb.save(buf, format="JPEG", quality=90)
+    buf.seek(0)
+    jpeg = Image.open(buf)  # format "JPEG": trimesh's glTF export keeps it JPEG
+    material = trimesh.visual.material.SimpleMaterial(image=jpeg)
+    return trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=visual.uv, image=jpeg, material=material))
+
+
+def see_through(mesh: "trimesh.Trimesh", alpha: float = 0.4) -> "trimesh.Trimesh":  # noqa: F821
+    """A copy of a display mesh drawn semi-transparent (glTF alpha blending), so that the PAF edges
+    inside the object (most join keypoints on different faces) show; its texture is kept."""
+    import trimesh
+
+    a = int(round(255 * alpha))
+    visual = mesh.visual
+    image = getattr(getattr(visual, "material", None), "image", None)
+    if isinstance(visual, trimesh.visual.TextureVisuals) and image is not None and visual.uv is not None:
+        material = trimesh.visual.material.PBRMaterial(baseColorTexture=image, baseColorFactor=[255, 255, 255, a],
+                                                       alphaMode="BLEND", doubleSided=True)
+        new_visual = trimesh.visual.TextureVisuals(uv=visual.uv, material=material)
+    elif isinstance(visual, trimesh.visual.ColorVisuals) and visual.kind == "vertex":
+        rgba = np.asarray(visual.vertex_colors).copy()
+        rgba[:, 3] = a
+        new_visual = trimesh.visual.ColorVisuals(vertex_colors=rgba)
+    else:
+        material = trimesh.visual.material.PBRMaterial(baseColorFactor=[200, 200, 200, a], alphaMode="BLEND",
+                                                       doubleSided=True)
+        new_visual = trimesh.visual.TextureVisuals(material=material)
+    return trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=False, visual=new_visual)
+
+
 @dataclass
 class MeshScene:
     """A loaded mesh prepared for the app.
@@ -196,13 +248,18 @@ class MeshScene:
 
     @classmethod
     def prepare(cls, loaded: LoadedMesh, *, decimate_from: int = DECIMATE_FROM_FACES,
-                display_faces: int = DISPLAY_TARGET_FACES) -> "MeshScene":
+                display_faces: int = DISPLAY_TARGET_FACES,
+                display_texture_px: int | None = DISPLAY_TEXTURE_PX) -> "MeshScene":
+        """``display_texture_px``: the display copy's texture at most this many pixels a side, as JPEG
+        (None: the texture as it is, which viser sends as PNG: 2.5 s to encode a 4096 px one)."""
         from kppaf_core.objects.keypoint_set import principal_axis
 
         mesh = loaded.mesh
         model = RenderModel.from_mesh(mesh)
         big = len(mesh.faces) >= decimate_from
         display = decimate(mesh, display_faces) if big else mesh
+        if not big and display_texture_px is not None:
+            display = light_texture(mesh, display_texture_px)
         pts, _ = sample_surface(mesh, 20_000, seed=0)
         return cls(loaded=loaded, model=model, picker=Picker(model, mesh), display=display, decimated=big,
                    centre_mm=bbox_centre(loaded.vertices_mm), diameter_mm=diameter(loaded.vertices_mm),

@@ -376,19 +376,20 @@ def backup_path(path: Path | str) -> Path:
     return path.with_name(path.name + ".bak")
 
 
-def save(ks: KeypointSet, path: Path | str, *, touch: bool = True) -> Path:
-    """Save atomically; an existing file at ``path`` is kept as ``<name>.bak`` first.
+def save(ks: KeypointSet, path: Path | str, *, touch: bool = True, backup: bool = True) -> Path:
+    """Save atomically; an existing file at ``path`` is kept as ``<name>.bak`` first (unless ``backup`` is
+    False: an editor keeps the file as it was before its first write, not the previous autosave).
 
     With ``touch`` the provenance's modified time is set to now. Returns the path written.
     """
     path = Path(path)
     if touch:
         ks = ks.replace(provenance=ks.provenance.model_copy(update={"modified": now()}))
-    _replace_keeping_backup(path, dumps(ks))
+    _replace_keeping_backup(path, dumps(ks), backup=backup)
     return path
 
 
-def save_draft(data: Mapping[str, Any], path: Path | str) -> tuple[Path, list[str]]:
+def save_draft(data: Mapping[str, Any], path: Path | str, *, backup: bool = True) -> tuple[Path, list[str]]:
     """Save keypoint-set data that may not be valid yet (an editor's autosave), as ``save`` saves: atomic,
     the previous file kept as ``<name>.bak``.
 
@@ -399,14 +400,14 @@ def save_draft(data: Mapping[str, Any], path: Path | str) -> tuple[Path, list[st
     path = Path(path)
     ks, problems = validate_data(data)
     if ks is not None:
-        return save(ks, path, touch=False), []
-    _replace_keeping_backup(path, _dumps_data(data))
+        return save(ks, path, touch=False, backup=backup), []
+    _replace_keeping_backup(path, _dumps_data(data), backup=backup)
     return path, problems
 
 
-def _replace_keeping_backup(path: Path, text: str) -> None:
+def _replace_keeping_backup(path: Path, text: str, *, backup: bool = True) -> None:
     """Write ``text`` to ``path`` atomically, the file it replaces kept as ``<name>.bak`` first."""
-    if path.exists():
+    if backup and path.exists():
         # The backup too is written atomically: never half a backup.
         with atomic_open(backup_path(path), "wb") as f, open(path, "rb") as old:
             shutil.copyfileobj(old, f)

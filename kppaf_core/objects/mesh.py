@@ -357,3 +357,12 @@ def keypoint_problems(ks: "KeypointSet", loaded: LoadedMesh, *, tol_mm: float = 
                     problems.append(f"keypoints[{i}].barycentric: gives a point {off:.3g} mm from xyz "
                                     f"(tolerance {tol_mm:g} mm)")
     return problems
+
+
+def check_textures(path: Path | str) -> None:
+    """The texture checks of :func:`load_mesh` alone (an OBJ's MTL names images that exist and are
+    readable; other formats pass), for a caller that loads the geometry first and the texture later.
+    Raises MeshError naming the file."""
+    path = Path(path)
+    if path.suffix.lower() == ".obj" and path.is_file():  # a missing file is load_mesh's error
+        _check_obj_textures(path)

@@ -102,16 +102,18 @@ class QualityReport:
         return out
 
     def format(self, names: Sequence[str]) -> str:
-        """A Markdown summary."""
+        """A Markdown summary: one table of the measures, one of the keypoints' visibility."""
         i, j = self.min_pair
         lines = [
-            f"**Views with >= {PNP_MIN} visible keypoints: {100 * self.pnp_fraction:.1f} %** "
-            f"(of {self.n_views}, camera {self.distance_mm:.0f} mm from the centre)",
-            f"Smallest keypoint distance: {self.min_distance_mm:.1f} mm = "
-            f"{100 * self.min_distance_rel:.1f} % of the diameter ({names[i]}-{names[j]})",
-            f"PnP condition number: median {self.median_condition:.3g}, 90th percentile "
-            f"{self.worst_condition:.3g}; pose error per pixel of noise: median "
-            f"{self.median_error_mm_per_px:.2f} mm/px",
+            "| measure | value |",
+            "|---|---:|",
+            f"| Views with >= {PNP_MIN} visible keypoints (of {self.n_views}, camera {self.distance_mm:.0f} mm "
+            f"from the centre) | **{100 * self.pnp_fraction:.1f} %** |",
+            f"| Smallest keypoint distance ({names[i]}-{names[j]}) | {self.min_distance_mm:.1f} mm = "
+            f"{100 * self.min_distance_rel:.1f} % of the diameter |",
+            f"| PnP condition number, median | {self.median_condition:.3g} |",
+            f"| PnP condition number, 90th percentile | {self.worst_condition:.3g} |",
+            f"| Pose error per pixel of noise, median | {self.median_error_mm_per_px:.2f} mm/px |",
             "",
             "| keypoint | visible in |",
             "|---|---:|",

@@ -79,7 +79,10 @@ def test_author_a_keypoint_set_in_the_browser(chromium, tmp_path):
         dist = surface_distance(app.loaded.mesh, np.array([kp.xyz]))[0]
         assert dist < 0.5, f"the clicked keypoint is {dist:.3f} mm from the surface"
         assert kp.uid in app._drawn  # its sphere and label are in the scene
-        page.get_by_text("at least 4 keypoints are needed").first.wait_for()  # the warnings panel
+        # The warnings are collapsed under a one-line summary; opening the folder shows them.
+        page.get_by_text("warning(s)").first.wait_for()
+        page.get_by_text("Warnings", exact=True).first.click()
+        page.get_by_text("at least 4 keypoints are needed").first.wait_for()
 
         # 2. Farthest-point sampling fills the set up to 8, keeping the clicked keypoint.
         count = page.get_by_label("Count")
