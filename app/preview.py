@@ -130,7 +130,10 @@ class Preview:
     """A rendered preview.
 
     Attributes:
-        image: ``(H', W, 3) uint8`` the overlay to show (two images stacked for "heatmaps + PAFs").
+        image: ``(H', W, 3) uint8`` the overlay at full size (two images stacked for "heatmaps + PAFs").
+        panel: what the app shows: each overlay cropped to the object, enlarged to ``PANEL_WIDTH`` px,
+            captioned ("heatmaps", "PAFs"), the keypoints numbered, visible ones filled, hidden ones as rings.
+        crop: ``(x0, y0, x1, y1)`` px, the crop of ``panel`` in the image.
         rgb: ``(H, W, 3) uint8`` the plain render.
         heatmaps: ``(K+1, H/8, W/8)``; pafs: ``(2E, H/8, W/8)``, as training draws them.
         uv_px: ``(K, 2)`` projected keypoints; visible: ``(K,) bool`` (in front and not occluded).
@@ -138,6 +141,8 @@ class Preview:
     """
 
     image: np.ndarray
+    panel: np.ndarray
+    crop: tuple[int, int, int, int]
     rgb: np.ndarray
     heatmaps: np.ndarray
     pafs: np.ndarray
@@ -189,17 +194,78 @@ def label_preview(rgb: np.ndarray, depth_mm: np.ndarray, R: np.ndarray, t: np.nd
         heat[0] = 1.0
         paf = np.zeros((0, h // cfg.stride, w // cfg.stride), np.float32)
         uv, seen, vis = np.zeros((0, 2)), np.zeros(0, bool), np.zeros((1, 0), bool)
-    panels = []
+    overlays = []
     skeleton_uv = np.where(vis[0][:, None], uv, np.nan) if len(xyz) else uv
     if show in ("heatmaps + PAFs", "heatmaps"):
-        panels.append(draw_skeleton(_heat_overlay(rgb, heat), skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+        overlays.append(("heatmaps (keypoints, stride 8)", _heat_overlay(rgb, heat)))
     if show in ("heatmaps + PAFs", "PAFs"):
-        panels.append(draw_skeleton(_paf_overlay(rgb, paf), skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+        overlays.append(("PAFs (hue: direction)", _paf_overlay(rgb, paf)))
     if show == "image":
-        panels.append(draw_skeleton(rgb, skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1))
+        overlays.append(("image", rgb))
+    panels = [draw_skeleton(o, skeleton_uv, edges, (255, 255, 255), radius=3, thickness=1) for _, o in overlays]
     image = np.concatenate(panels, axis=0) if len(panels) > 1 else panels[0]
-    return Preview(image=image, rgb=rgb, heatmaps=heat, pafs=paf, uv_px=uv, visible=seen, R_cam_obj=R,
-                   t_cam_obj=t, K=K)
+    crop = object_crop(depth_mm, uv[seen] if len(xyz) else uv)
+    panel = np.concatenate([_panel(o, caption, crop, skeleton_uv, seen, edges) for caption, o in overlays], axis=0)
+    return Preview(image=image, panel=panel, crop=crop, rgb=rgb, heatmaps=heat, pafs=paf, uv_px=uv, visible=seen,
+                   R_cam_obj=R, t_cam_obj=t, K=K)
+
+
+PANEL_WIDTH = 480
+"""Width of the app's preview panels, px: the crop is enlarged (or shrunk) to it."""
+
+
+def object_crop(depth_mm: np.ndarray, uv_px: np.ndarray, *, margin: float = 0.12) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)``: the object's pixels (depth > 0) and the given keypoints, a margin around, at
+    least 32 px a side, inside the image; the whole image when nothing is there."""
+    h, w = depth_mm.shape
+    ys, xs = np.nonzero(depth_mm > 0)
+    pts = [np.stack([xs, ys], axis=1)] if len(xs) else []
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    uv = uv[np.isfinite(uv).all(axis=1)]
+    if len(uv):
+        pts.append(uv)
+    if not pts:
+        return (0, 0, w, h)
+    p = np.concatenate(pts)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    pad = margin * (hi - lo).max() + 8
+    x0, y0 = np.floor(lo - pad).astype(int)
+    x1, y1 = np.ceil(hi + pad).astype(int)
+    x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, max(x1, x0 + 32)), min(h, max(y1, y0 + 32))
+    return (int(x0), int(y0), int(x1), int(y1))
+
+
+def _panel(overlay: np.ndarray, caption: str, crop: tuple[int, int, int, int], uv: np.ndarray, seen: np.ndarray,
+           edges: np.ndarray) -> np.ndarray:
+    """One overlay cropped, resized to PANEL_WIDTH, its edges and keypoints drawn at that size (numbers
+    readable), a caption bar above."""
+    import cv2
+
+    x0, y0, x1, y1 = crop
+    f = PANEL_WIDTH / (x1 - x0)
+    out = cv2.resize(np.ascontiguousarray(overlay[y0:y1, x0:x1]), (PANEL_WIDTH, max(1, round((y1 - y0) * f))),
+                     interpolation=cv2.INTER_LINEAR)
+    p = (np.asarray(uv, dtype=np.float64).reshape(-1, 2) - [x0, y0]) * f
+    ok = np.isfinite(p).all(axis=1)
+    for a, b in np.asarray(edges).reshape(-1, 2):
+        if ok[a] and ok[b]:
+            cv2.line(out, tuple(np.round(p[a]).astype(int)), tuple(np.round(p[b]).astype(int)), (255, 255, 255), 1,
+                     cv2.LINE_AA)
+    for k in np.flatnonzero(ok):
+        c = tuple(np.round(p[k]).astype(int))
+        if seen[k]:  # visible: a filled dot, white number
+            cv2.circle(out, c, 6, (0, 0, 0), -1, cv2.LINE_AA)
+            cv2.circle(out, c, 4, (255, 255, 255), -1, cv2.LINE_AA)
+            colour = (255, 255, 255)
+        else:  # hidden: a grey ring, grey number
+            cv2.circle(out, c, 5, (150, 150, 150), 2, cv2.LINE_AA)
+            colour = (170, 170, 170)
+        org = (c[0] + 7, c[1] - 6)
+        cv2.putText(out, str(k), org, cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(out, str(k), org, cv2.FONT_HERSHEY_SIMPLEX, 0.55, colour, 1, cv2.LINE_AA)
+    bar = np.full((26, PANEL_WIDTH, 3), 25, np.uint8)
+    cv2.putText(bar, caption, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.concatenate([bar, out], axis=0)
 
 
 def _upsample(maps: np.ndarray, hw: tuple[int, int]) -> np.ndarray:

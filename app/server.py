@@ -212,6 +212,10 @@ class AuthorApp:
         if self.keypoints_path is not None and self.keypoints_path.exists():
             loaded_problems = self._load_file(self.keypoints_path)
             self.state.clear_history()
+        self.evaluation: Evaluation | None = None
+        self._evaluation_xyz: dict[int, tuple] = {}  # uid -> xyz when the evaluation was loaded
+        if evaluation is not None:  # before the server starts: a malformed file stops kppaf author (exit 2)
+            loaded_problems.append(self._read_evaluation(Path(evaluation)))
         self.autosaver = None
         self._backups = persist.Backups()  # the .bak is the file as it was before this session's first write
         if self.keypoints_path is not None:
@@ -235,8 +239,6 @@ class AuthorApp:
         self._accept_buttons: list = []
         self._hidden: frozenset[int] = frozenset()  # keypoints (uids) the last moved camera cannot see
         self._camera_eye: np.ndarray | None = None
-        self.evaluation: Evaluation | None = None
-        self._evaluation_xyz: dict[int, tuple] = {}  # uid -> xyz when the evaluation was loaded
         self.analyses = Analyses(self.loaded.mesh, self.diameter, quality=self._background_quality,
                                  on_change=self._analyses_changed,
                                  first=self._load_texture if self._texture_later else None)
@@ -267,8 +269,8 @@ class AuthorApp:
                       f"{len(self.loaded.mesh.faces):,}")
         for p in loaded_problems:
             self._say(p)
-        if evaluation is not None:
-            self._say(self._load_evaluation(Path(evaluation)))
+        if self.evaluation is not None:
+            self.gui_eval_colour.value = True
         self.sync(force=True)
         lap("first draw")
         if background:
@@ -681,6 +683,14 @@ class AuthorApp:
         return before is None or float(np.linalg.norm(np.subtract(before, kp.xyz))) > 1e-6
 
     def _load_evaluation(self, folder: Path) -> str:
+        msg = self._read_evaluation(folder)
+        self.gui_eval_colour.value = True
+        self.sync(force=True)
+        return msg
+
+    def _read_evaluation(self, folder: Path) -> str:
+        """Read an evaluation folder for the current set; remembers the keypoints as they are now (a
+        keypoint moved later is "changed since the evaluation")."""
         doc = self.state.doc
         try:
             ev = load_evaluation(folder, obj_id=doc.obj_id, n_keypoints=len(doc.keypoints))
@@ -688,9 +698,6 @@ class AuthorApp:
             raise EditError(str(err)) from None
         self.evaluation = ev
         self._evaluation_xyz = {k.uid: k.xyz for k in doc.keypoints}
-        if hasattr(self, "gui_eval_colour"):
-            self.gui_eval_colour.value = True
-        self.sync(force=True)
         what = []
         if ev.edge_support:
             what.append(f"PAF support of {len(ev.edge_support)} edges")
@@ -1260,12 +1267,14 @@ class AuthorApp:
         pv = label_preview(rgb, depth, R, t, params.K(), doc.xyz(), np.array(doc.edge_indices()).reshape(-1, 2),
                            sigma_px=float(self.gui_sigma.value), paf_width_cells=float(self.gui_paf_width.value),
                            drop_occluded=bool(self.gui_drop_occluded.value), show=self.gui_show.value)
-        self.gui_preview.image = pv.image
+        self.gui_preview.image = pv.panel
         s = LabelConfig.stride
+        x0, y0, x1, y1 = pv.crop
         self.gui_preview_info.content = (
             f"{params.width} x {params.height}, K = [[{params.fx:.1f}, 0, {params.cx:.1f}], [0, {params.fy:.1f}, "
             f"{params.cy:.1f}], [0, 0, 1]]; maps {params.width // s} x {params.height // s} (stride {s}); "
-            f"{int(pv.visible.sum())} of {len(pv.visible)} keypoints visible. PAF colour: direction (hue).")
+            f"{int(pv.visible.sum())} of {len(pv.visible)} keypoints visible (filled dots; hidden ones as grey "
+            f"rings). Shown: pixels {x0}-{x1} x {y0}-{y1}, cropped to the object. PAF colour: direction (hue).")
         self._draw_preview_camera(params, R, t)
         return "preview rendered"
 

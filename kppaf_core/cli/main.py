@@ -1103,6 +1103,7 @@ def author(
     host: str = "127.0.0.1",
     units: Units = "auto",
     write_dir: Annotated[Path | None, _shown("the folder of --keypoints, else the current one")] = None,
+    evaluation: Annotated[Path | None, _shown("None; the File tab can load one")] = None,
 ) -> int:
     """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
     against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
@@ -1119,6 +1120,9 @@ def author(
         units: Units of the mesh file; auto takes an extent under 2 to mean metres.
         write_dir: The folder the page's Save and Export may write in: a file name typed in the page cannot
             reach other folders.
+        evaluation: An evaluation of a model trained on this set (the --out folder of kppaf eval): keypoints
+            coloured by their median 2D error (results.json), edges by their PAF support (edges.json of
+            kppaf eval --edges).
     """
     import signal
     import time
@@ -1126,7 +1130,8 @@ def author(
     from kppaf_app.server import start
     from kppaf_core.hosts import is_loopback
 
-    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir)
+    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir,
+                evaluation=evaluation)
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
               file=sys.stderr)

@@ -218,3 +218,27 @@ def test_mesh_scene_decimates_from_the_threshold_but_picks_on_the_full_mesh(tmp_
     assert surface_distance(loaded.mesh, hit.xyz_obj[None])[0] < 1e-6  # on the full surface, not the coarse one
     assert scene.diameter_mm == pytest.approx(80.0, rel=1e-3)
     assert not MeshScene.prepare(loaded).decimated
+
+
+def test_preview_panel_is_cropped_to_the_object_captioned_and_marks_hidden_keypoints():
+    mesh = trimesh.creation.box(extents=(100.0, 100.0, 100.0))
+    model = RenderModel.from_mesh(mesh)
+    params = CameraParams(fx=500, fy=500, cx=320, cy=240, width=640, height=480, azimuth_deg=20,
+                          elevation_deg=30, roll_deg=10, distance_mm=900)
+    rgb, depth, R, t = render_view(model, params, np.zeros(3))
+    xyz = np.asarray(mesh.vertices)
+    pv = label_preview(rgb, depth, R, t, params.K(), xyz, np.array([[0, 1], [1, 3]]))
+    x0, y0, x1, y1 = pv.crop
+    ys, xs = np.nonzero(depth > 0)
+    assert x0 <= xs.min() and xs.max() < x1 and y0 <= ys.min() and ys.max() < y1  # the whole object
+    assert (x1 - x0) < 0.6 * params.width  # and little else: a 100 mm box at 0.9 m
+    from kppaf_app.preview import PANEL_WIDTH
+
+    assert pv.panel.shape[1] == PANEL_WIDTH and pv.panel.shape[0] > 2 * 26  # two captioned panels
+    assert (pv.panel[:26] == 25).mean() > 0.8 and (pv.panel[:26] > 200).any()  # a caption bar with text
+    # Visible keypoints are filled white dots, hidden ones grey rings: the centre pixel tells them apart.
+    f = PANEL_WIDTH / (x1 - x0)
+    for k in range(len(xyz)):
+        u, v = np.round((pv.uv_px[k] - [x0, y0]) * f).astype(int)
+        centre = pv.panel[26 + v, u]
+        assert (centre > 240).all() == bool(pv.visible[k]), k
