@@ -106,6 +106,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "render": _lazy("kppaf_core.cli.bench_render", "bench_render"),
     "synth": _lazy("kppaf_core.cli.bench_render", "bench_synth_table"),
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
+    "author": _lazy("kppaf_core.cli.bench_app", "bench_author_start"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
     "inspect50": _lazy("kppaf_core.cli.bench_web", "bench_inspect_concurrent"),
     "scoring": _lazy("kppaf_core.cli.bench_web", "bench_inspect_scoring"),

@@ -108,3 +108,70 @@ def bench_click(quick: bool = False) -> BenchEntry:
             app.stop()
     return BenchEntry(f"click_to_keypoint_{round(len(mesh.faces) / 1000)}k_faces", value, "ms", 50.0,
                       "trimesh_ray_triangle_pick", base, base / value)
+
+
+SHARED_SUGAR = Path(__file__).resolve().parents[3] / "shared" / "ycb_models" / "004_sugar_box" / "textured.obj"
+REPO_BOX = Path(__file__).resolve().parents[2] / "keypoint_sets" / "meshes" / "box" / "box.obj"
+
+# A child that starts the app as the baseline did (texture loaded and sent as it is, no background
+# analyses) or as it does now, says "ready" with its phases, and stops.
+_START_CHILD = """
+import json, sys
+from kppaf_app.server import start
+app = start(sys.argv[1], port=0, background=sys.argv[2] == "new", display_texture_px=None if sys.argv[2] == "old" else 2048)
+print("ready " + json.dumps(app.startup_s), flush=True)
+app.analyses.wait(60)
+print("done " + json.dumps(app.analyses.timings), flush=True)
+app.stop()
+"""
+
+
+def _until(cmd: list[str], prefix: str, then: str | None = None) -> tuple[float, str, str]:
+    """Seconds from spawning ``cmd`` to its first stdout line starting with ``prefix``; that line, and the
+    first one starting with ``then`` (waited for untimed)."""
+    import os
+    import signal
+    import subprocess
+
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    try:
+        line, later = "", ""
+        for out in p.stdout:
+            if out.startswith(prefix):
+                line = out
+                break
+        dt = time.perf_counter() - t0
+        if not line:
+            raise RuntimeError(f"{' '.join(cmd)} ended without printing {prefix!r}")
+        if then is not None:
+            later = next((out for out in p.stdout if out.startswith(then)), "")
+        return dt, line, later
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+        p.wait(60)
+
+
+def bench_author_start(quick: bool = False) -> BenchEntry:
+    """``kppaf author`` on the sugar box (its 4096 px texture; the bundled box when ../shared is absent):
+    seconds from the command to the GUI being served (the address printed), target 3 s. The baseline is
+    the start-up as it was, the texture loaded and sent before anything shows (as a 4096 px PNG) and no
+    background analyses, in a child process of the same run."""
+    import json
+    import sys
+
+    mesh = SHARED_SUGAR if SHARED_SUGAR.is_file() else REPO_BOX
+    runs = 1 if quick else 3
+    cli = [sys.executable, "-m", "kppaf_core.cli", "author", str(mesh), "--port", "0"]
+    value = float(np.median([_until(cli, "kppaf author:")[0] for _ in range(runs)]))
+    child = [sys.executable, "-c", _START_CHILD, str(mesh)]
+    base = float(np.median([_until(child + ["old"], "ready")[0] for _ in range(runs)]))
+    _, ready, done = _until(child + ["new"], "ready", then="done")
+    phases = json.loads(ready.split(" ", 1)[1])
+    after = json.loads(done.split(" ", 1)[1]) if done else {}
+    note = (f"{mesh.parent.name}/{mesh.name}; before the GUI: " + ", ".join(f"{k} {v:.2f} s" for k, v in phases.items())
+            + "; after it, in the background: " + ", ".join(f"{k} {v:.2f} s" for k, v in after.items()))
+    return BenchEntry("author_start_to_gui", value, "s", 3.0, "texture_first_no_background", base, base / value,
+                      note=note)

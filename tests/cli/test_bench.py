@@ -184,3 +184,13 @@ def test_scoring_benchmark_times_batched_background_scoring_against_one_frame_at
     assert entry.baseline_name == "inspect_scoring_one_frame_at_a_time" and entry.baseline_value > 0
     assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
     assert "4 frames" in entry.note and f"batches of {EVAL_BATCH_SIZE} " in entry.note
+
+
+def test_the_author_start_benchmark_times_the_command_against_the_texture_first_start():
+    from kppaf_core.cli.bench import BENCHMARKS
+
+    entry = BENCHMARKS["author"](True)
+    assert entry.name == "author_start_to_gui" and entry.unit == "s" and entry.target == 3.0
+    assert entry.value > 0 and entry.baseline_value > 0 and entry.baseline_name == "texture_first_no_background"
+    # Where the time goes, before the GUI and after it.
+    assert "mesh load" in entry.note and "texture upload" in entry.note and "symmetries" in entry.note
