@@ -898,9 +898,10 @@ class AuthorApp:
                                            hint="Keypoints behind the surface from your view are dimmed; their "
                                                 "labels hidden (no collisions with the visible ones) or greyed")
         self.gui_hidden.on_update(self._user_update(lambda _v: self.sync(force=True)))
-        self.gui_see_through = gui.add_checkbox("See-through mesh", True,
+        self.gui_see_through = gui.add_checkbox("See-through mesh", False,
                                                 hint="Draw the object semi-transparent: most edges join keypoints on "
-                                                     "different faces and run inside it")
+                                                     "different faces and run inside it (off by default: slow "
+                                                     "where the browser renders without a GPU)")
         self.gui_see_through.on_update(self._user_update(lambda _v: self._show_mesh()))
         self.gui_table = gui.add_markdown("")
         with gui.add_folder("Farthest-point sampling"):
@@ -1070,7 +1071,7 @@ class AuthorApp:
             self.gui_obj_id.value = doc.obj_id or 0
         self.gui_problems.content = ("\n".join(f"- {md_escape(p)}" for p in snap.problems)
                                      if snap.problems else f"{len(names)} keypoints, {len(edges)} edges: no problems.")
-        self.gui_problems_summary.content = (f"**{len(snap.problems)} warning(s)** (open *Warnings*)" if snap.problems
+        self.gui_problems_summary.content = (f"**{len(snap.problems)} warning(s)**, listed under Warnings below" if snap.problems
                                              else f"{len(names)} keypoints, {len(edges)} edges: no problems.")
         self.gui_file.content = self._file_status()
 

@@ -19,7 +19,7 @@ from conftest import REPO, SHARED_YCB
 from kppaf_core.objects import keypoint_set as kps
 from kppaf_core.objects.mesh import keypoint_problems, load_mesh, surface_distance
 
-from kppaf_app.server import start
+from kppaf_app.server import DEAD_RGB, start
 
 
 def author_mesh() -> Path:
@@ -59,6 +59,19 @@ def click_until(page, app, x: float, y: float, done: Callable[[], object], what:
                 return
             time.sleep(0.05)
     pytest.fail(f"timed out after {timeout:g} s clicking for {what}")
+
+
+def canvas_rgb(page) -> np.ndarray:
+    """The 3D view as WebGL drew it, ``(H, W, 3) int``."""
+    import cv2
+
+    png = page.locator("canvas").first.screenshot()
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].astype(int)
+
+
+def canvas_pixels(page, rgb: tuple[int, int, int], tol: int = 14) -> int:
+    """How many pixels of the 3D view are within ``tol`` of the colour ``rgb``."""
+    return int((np.abs(canvas_rgb(page) - np.array(rgb)).max(axis=2) <= tol).sum())
 
 
 def test_author_a_keypoint_set_in_the_browser(chromium, tmp_path):
@@ -135,5 +148,81 @@ def test_author_a_keypoint_set_in_the_browser(chromium, tmp_path):
         # Every edit also reached the autosave file (within a second).
         wait_for("the autosave", lambda: autosave.exists() and "front_label" in autosave.read_text(), timeout=2.0)
         assert kps.load(autosave).model_dump()["keypoints"] == ks.model_dump()["keypoints"]
+    finally:
+        app.stop()
+
+
+def test_the_sugar_box_shows_its_dead_edges_remedies_and_a_loaded_evaluation(chromium, tmp_path):
+    """The issue's new user on the shipped sugar-box set: the Foresight tab names edges 1, 3, 5, 7 before
+    any training and draws them banded red; Replace with FPS asks first; one click gives a graph without
+    a dead edge; an evaluation loaded from the File tab colours the set and fills the Evaluation tab."""
+    import json
+
+    from conftest import ycb_mesh
+    from evaluation_factory import SUGAR, write_evaluation
+
+    mesh = ycb_mesh("004_sugar_box")
+    data = json.loads(SUGAR.read_text())
+    data["mesh"]["file"] = str(mesh)
+    path = tmp_path / "sugar.json"
+    path.write_text(json.dumps(data, indent=2))
+    app = start(mesh, keypoints=path, port=0)
+    try:
+        page = open_app(chromium, app.url)
+        wait_for("the background analyses", lambda: app.analyses.done, timeout=120)
+        page.get_by_text("analyses done").first.wait_for()
+        # The browser's camera reached the server: the keypoints it cannot see are known (labels hidden).
+        wait_for("the hidden keypoints", lambda: app._hidden)
+        page.get_by_text("See-through mesh").first.click()  # the edges inside the box show
+        wait_for("the see-through mesh", lambda: app.gui_see_through.value)
+        page.get_by_role("tab", name="Foresight").click()
+        page.get_by_text("Dead unless declared: edge(s) 1, 3, 5, 7").first.wait_for()
+        page.get_by_role("button", name="Declare S1").wait_for()
+        # Drawn: the dead edges' red bands are on the canvas (the labels are drawn in WebGL, not the DOM).
+        dead = wait_for("the dead edges' red bands", lambda: canvas_pixels(page, DEAD_RGB) > 400 and
+                        canvas_pixels(page, DEAD_RGB))
+        page.screenshot(path=str(artifact_path("app_sugar_box_dead_edges.png")))
+
+        # Replace with FPS asks before dropping the set; Cancel keeps it.
+        before = app.state.doc
+        page.get_by_role("tab", name="Keypoints").click()
+        page.get_by_role("button", name="Replace with FPS").click()
+        page.get_by_text("Replace with FPS drops the 8 keypoint(s)").first.wait_for()
+        page.get_by_role("button", name="Cancel").click()
+        page.get_by_text("Replace with FPS: cancelled, nothing dropped").first.wait_for()
+        assert app.state.doc is before
+
+        # One click: the proposed edge graph, and nothing is dead any more.
+        page.get_by_role("tab", name="Foresight").click()
+        page.get_by_role("button", name="Use the proposed edge graph").click()
+        page.get_by_text("No dead edge.").first.wait_for()
+        assert app.foresight().dead_edges == () and len(app.state.doc.edges) == 12
+        wait_for("the red bands to go", lambda: canvas_pixels(page, DEAD_RGB) < 0.2 * dead)
+        app.state.undo()  # back to the shipped graph, whose edges the evaluation scored
+
+        # An evaluation from the File tab.
+        folder = write_evaluation(tmp_path / "eval")
+        page.get_by_role("tab", name="File").click()
+        box = page.get_by_text("Evaluation folder", exact=True).first.locator("xpath=following::input[1]")
+        box.fill(str(folder))
+        box.blur()
+        wait_for("the folder to reach the server", lambda: app.gui_eval_path.value == str(folder))
+        page.get_by_role("button", name="Load evaluation").click()
+        wait_for("the evaluation", lambda: app.evaluation is not None)
+        page.get_by_role("tab", name="Evaluation").click()
+        page.get_by_text("NOT LEARNT").first.wait_for()
+        # Edges and keypoints now in the evaluation's colours: green (learnt, small error) on the canvas.
+        # Drawn: keypoints and edges in the evaluation's colours; unticking the box redraws them in the
+        # PAF legend's (many pixels change), ticking it again brings the evaluation's back.
+        time.sleep(2.0)
+        page.screenshot(path=str(artifact_path("app_sugar_box_evaluation.png")))
+        with_eval = canvas_rgb(page)
+        toggle = page.get_by_text("Colour by the evaluation", exact=True).first
+        toggle.click()
+        wait_for("the legend's colours", lambda: not app.gui_eval_colour.value)
+        wait_for("the view redrawn", lambda: (np.abs(canvas_rgb(page) - with_eval).max(axis=2) > 60).sum() > 500)
+        toggle.click()
+        wait_for("the evaluation's colours again", lambda: app.gui_eval_colour.value)
+        wait_for("edge 1 (-0.01) red", lambda: app._drawn_edges[0][4][1] == DEAD_RGB)
     finally:
         app.stop()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, ycb_mesh
+from evaluation_factory import write_evaluation
 from kppaf_core.objects import keypoint_set as kps
 
 from kppaf_app.evaluation import EvaluationError, load_evaluation
@@ -72,24 +73,8 @@ def test_suggestions_are_accepted_one_by_one(sugar):
     assert "2-fold" in sym.label() and "accepted S2" in app.messages[-1]
 
 
-def _evaluation(folder: Path, *, diagnostics: bool = True, obj_id: int = 3) -> Path:
-    """A small evaluation as kppaf eval --edges writes it: edges.json and results.json."""
-    folder.mkdir(parents=True, exist_ok=True)
-    ks = kps.load(SUGAR)
-    support = [0.3, -0.01, 0.28, 0.0, 0.31, 0.01, 0.26, 0.0, 0.33, 0.25, 0.29, None]
-    edges = {"dataset": "d", "split": "test", "min_visib": 0.5, "objects": [
-        {"obj_id": obj_id, "instances": 40,
-         "edges": [{"edge": list(e), "names": [ks.keypoints[e[0]].name, ks.keypoints[e[1]].name],
-                    "median_support": s} for e, s in zip(ks.edges, support)],
-         "dead": [1, 3, 5, 7]}]}
-    (folder / "edges.json").write_text(json.dumps(edges))
-    results = {"dataset": "d", "split": "test", "tables": {}, "instances": []}
-    if diagnostics:
-        results["diagnostics"] = {str(obj_id): {
-            "median_depth_ratio": 1.02, "median_lateral_mm": 4.0, "median_rotation_deg": 3.5,
-            "keypoint_median_err_px": [2.0, 3.5, None, 30.0, 4.0, 9.0, 2.5, 18.0], "n_instances": 40}}
-    (folder / "results.json").write_text(json.dumps(results))
-    return folder
+def _evaluation(folder: Path, *, diagnostics: bool = True) -> Path:
+    return write_evaluation(folder, diagnostics=diagnostics)
 
 
 def test_an_evaluation_colours_keypoints_and_edges_and_marks_moved_keypoints(sugar, tmp_path):
