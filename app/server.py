@@ -539,12 +539,13 @@ class AuthorApp:
         if not hasattr(self, "gui_progress"):
             return
         a = self.analyses
-        self.gui_progress.content = f"*{md_escape(a.progress)}*"
-        if a.done and a.quality_text is not None and hasattr(self, "gui_quality") and not self.gui_quality.content:
-            self.gui_quality.content = a.quality_text
-        if a.done:
-            self._show_suggestions()
-            self.sync(force=True)
+        with self._view_lock:
+            self.gui_progress.content = f"*{md_escape(a.progress)}*"
+            if a.done and a.quality_text is not None and not self.gui_quality.content:
+                self.gui_quality.content = a.quality_text
+            if a.done:
+                self._show_suggestions()
+                self.sync(force=True)
 
     def _load_texture(self) -> None:
         """The background's first step: the full mesh with its texture, for the view and the preview
