@@ -199,6 +199,14 @@ def test_the_sugar_box_shows_its_dead_edges_remedies_and_a_loaded_evaluation(chr
         assert app.foresight().dead_edges == () and len(app.state.doc.edges) == 12
         wait_for("the red bands to go", lambda: canvas_pixels(page, DEAD_RGB) < 0.2 * dead)
         app.state.undo()  # back to the shipped graph, whose edges the evaluation scored
+        # Clear edges asks too; confirmed, the graph goes (and Undo brings it back).
+        page.get_by_role("tab", name="Edges").click()
+        page.get_by_role("button", name="Clear edges").click()
+        page.get_by_text("Clear edges drops all 12 edge(s) of the graph.").first.wait_for()
+        page.get_by_role("dialog").get_by_role("button", name="Clear edges").click()
+        wait_for("the edges cleared", lambda: app.state.doc.edges == ())
+        app.state.undo()
+        assert app.state.doc.edges == before.edges
 
         # An evaluation from the File tab.
         folder = write_evaluation(tmp_path / "eval")
