@@ -1107,7 +1107,8 @@ def author(
 ) -> int:
     """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
     against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
-    symmetries, preview the training labels with an exact K, check a quality report, save, load and export
+    symmetries, see which edges training cannot learn (the shape's symmetries, as kppaf quality), preview
+    the training labels with an exact K, check a quality report, save, load and export
     them as a BOP models_info.json entry or a COCO keypoints category. Serves http://HOST:PORT until Ctrl-C;
     every tab shows the same set.
 
