@@ -44,12 +44,18 @@ class Analyses:
         self.progress = "waiting to start"
         self.timings: dict[str, float] = {}
         self._done = threading.Event()
+        self._finished = False
         self._thread: threading.Thread | None = None
         self._cache: tuple[Any, Foresight] | None = None
 
     @property
     def done(self) -> bool:
-        return self._done.is_set()
+        """The results are in (``on_change`` is then called once more; ``wait`` returns after it)."""
+        return self._finished
+
+    @property
+    def started(self) -> bool:
+        return self._thread is not None
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="kppaf-analyses", daemon=True)
@@ -99,8 +105,9 @@ class Analyses:
             self.error = f"{type(err).__name__}: {err}"
             self.progress = f"analyses failed: {self.error}"
         finally:
-            self._done.set()
+            self._finished = True
             self._changed()
+            self._done.set()
 
     def foresight(self, xyz_mm: np.ndarray, edges: list[tuple[int, int]], declared_discrete: np.ndarray,
                   declared_continuous: list) -> Foresight | None:

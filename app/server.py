@@ -289,7 +289,8 @@ class AuthorApp:
 
     def stop(self) -> None:
         """Write pending autosaves and stop the server."""
-        self.analyses.wait(10.0)  # a search still running would draw on a stopped server
+        if self.analyses.started:
+            self.analyses.wait(10.0)  # a search still running would draw on a stopped server
         if self.autosaver is not None:
             self.autosaver.close()
         self.server.stop()
@@ -552,8 +553,13 @@ class AuthorApp:
         (picking keeps the same geometry)."""
         full = load_mesh(self.loaded.path, self.loaded.file_units)
         scene = MeshScene.prepare(full, display_texture_px=self._display_texture_px)
+        geo = self.loaded.mesh
+        same = (full.mesh.faces.shape == geo.faces.shape
+                and np.allclose(full.mesh.vertices[full.mesh.faces], geo.vertices[geo.faces]))
         with self._view_lock:
-            self.mesh = scene
+            # Picking and saved faces stay on the same triangles: the textured mesh replaces the geometry
+            # only where its faces are the same (trimesh keeps an OBJ's face order either way).
+            self.mesh = scene if same else dataclasses.replace(self.mesh, display=scene.display)
             self._show_mesh()
             self._preview_cache = None
 
@@ -1189,6 +1195,8 @@ class AuthorApp:
         return f"added symmetry: {s.label()}"
 
     def _suggest(self) -> str:
+        if not self.analyses.started:
+            self.analyses.start()
         if not self.analyses.wait(60.0) or self.analyses.suggestions is None:
             raise EditError(f"the symmetry search did not finish: {self.analyses.progress}")
         self._show_suggestions()
@@ -1197,6 +1205,10 @@ class AuthorApp:
     def _show_suggestions(self) -> None:
         """The shape's symmetries (searched once, in the background), each with its own Accept button and
         drawn in the view as an axis labelled S1, S2, ..."""
+        with self._view_lock:
+            self._show_suggestions_locked()
+
+    def _show_suggestions_locked(self) -> None:
         self._suggestions = list(self.analyses.suggestions or [])
         made = [self._suggestion_to_symmetry(s) for s in self._suggestions]
         self.gui_suggestions.content = (
@@ -1353,7 +1365,11 @@ def start(mesh: Path | str, *, keypoints: Path | str | None = None, host: str = 
           background: bool = True) -> AuthorApp:
     """Start the authoring app on ``host:port`` (port 0: any free port) and return it; ``app.url`` is its
     address. With ``keypoints`` the set is loaded from that file if it exists and every edit is saved to it.
-    Save and Export write under ``write_dir`` only (default: the keypoint file's folder, else the current one)."""
+    Save and Export write under ``write_dir`` only (default: the keypoint file's folder, else the current one).
+    ``evaluation``: a ``kppaf eval --out`` folder to show on the mesh. ``display_texture_px``: the largest
+    side of the texture the browser is sent (None: as it is). ``background``: load an OBJ's texture and run
+    the analyses (shape symmetries, foresight, quality report) after the GUI is up; False: the texture first
+    and no analyses until *Suggest from geometry* (the start-up as it was; the benchmark's baseline)."""
     return AuthorApp(mesh, keypoints=keypoints, host=host, port=port, units=units, autosave_delay_s=autosave_delay_s,
                      write_dir=write_dir, evaluation=evaluation, display_texture_px=display_texture_px,
                      background=background)
