@@ -616,7 +616,7 @@ class AuthorApp:
             table.append(f"| S{e.suggestion + 1} | {md_escape(e.label.split(' through')[0])} | "
                          f"{r['declared']} | {md_escape(', '.join(map(str, e.reversed_edges)) or 'none')} | "
                          f"{md_escape(r['confusable keypoints'])} |")
-        head = (f"**Dead unless declared: edge(s) {', '.join(map(str, fs.dead_edges))}** (red outline in the view)"
+        head = (f"**Dead unless declared: edge(s) {', '.join(map(str, fs.dead_edges))}** (banded red in the view)"
                 if fs.dead_edges else "**No dead edge.**")
         self.gui_foresight.content = head + "\n\n" + "\n".join(table)
         remedies = []
