@@ -271,7 +271,7 @@ def symmetries(
     return 0
 
 
-def _md_table(rows: list[dict[str, str]]) -> list[str]:
+def _text_table(rows: list[dict[str, str]]) -> list[str]:
     """Rows of equal keys as an aligned text table (header, rule, rows)."""
     cols = list(rows[0])
     width = {c: max(len(c), *(len(r[c]) for r in rows)) for c in cols}
@@ -318,7 +318,7 @@ def quality(
     if not f.effects:
         print("  the shape has no symmetry: no edge is dead, no keypoint is confusable")
         return 0
-    for row in _md_table(f.rows(names)):
+    for row in _text_table(f.rows(names)):
         print(f"  {row}")
     if not f.dead_edges:
         print("no dead edge" + (" (the symmetries that would kill edges are declared)"
