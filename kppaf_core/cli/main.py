@@ -277,6 +277,72 @@ def symmetries(
     return 0
 
 
+def _text_table(rows: list[dict[str, str]]) -> list[str]:
+    """Rows of equal keys as an aligned text table (header, rule, rows)."""
+    cols = list(rows[0])
+    width = {c: max(len(c), *(len(r[c]) for r in rows)) for c in cols}
+    line = lambda r: "  ".join(r[c].ljust(width[c]) for c in cols).rstrip()  # noqa: E731
+    return [line({c: c for c in cols}), "  ".join("-" * width[c] for c in cols), *(line(r) for r in rows)]
+
+
+def quality(
+    file: Annotated[Positional[Path], arg(metavar="FILE")],
+    /,
+    *,
+    mesh: Annotated[Path | None, _shown("the mesh the set names, relative to the set's folder")] = None,
+    units: Units = "auto",
+    tol_mm: Annotated[float | None, _shown("as kppaf symmetries: 1 % of the bounding-box diagonal plus the sampling's noise")] = None,
+) -> int:
+    """Training foresight: which PAF edges a network trained on this set will not learn, and which
+    keypoints it will confuse, from the mesh's shape symmetries (found as kppaf symmetries finds them,
+    texture ignored) whether or not the set declares them.
+
+    An edge that a symmetry maps onto itself reversed is drawn both ways in training when the network
+    cannot tell the two views apart, and is learnt as zero: dead unless that symmetry is declared.
+
+    Args:
+        file: Keypoint-set JSON.
+        mesh: The object's mesh.
+        units: Units of the mesh file; auto takes an extent under 2 to mean metres.
+        tol_mm: Largest mean surface distance of a symmetry, mm.
+    """
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.objects.foresight import DECLARE_CONSEQUENCE, foresight, shape_symmetries
+    from kppaf_core.objects.mesh import diameter, load_mesh
+    from kppaf_core.objects.symmetry import continuous_from_bop
+
+    ks = kps.load(file)
+    mesh_path = mesh if mesh is not None else resolve_mesh(file, ks.mesh.file)
+    loaded = load_mesh(mesh_path, ks.mesh.units if mesh is None and units == "auto" else units)
+    found = shape_symmetries(loaded.mesh, tol_mm=tol_mm)
+    f = foresight(ks.xyz(), ks.edges, found, diameter_mm=diameter(loaded.vertices_mm),
+                  declared_discrete=ks.discrete_symmetries(),
+                  declared_continuous=continuous_from_bop([s.model_dump() for s in ks.symmetries_continuous]))
+    names = ks.names()
+    print(f"{file}: training foresight from {mesh_path}'s shape ({len(found)} symmetry suggestion(s), texture "
+          "ignored)")
+    if not f.effects:
+        print("  the shape has no symmetry: no edge is dead, no keypoint is confusable")
+        return 0
+    for row in _text_table(f.rows(names)):
+        print(f"  {row}")
+    if not f.dead_edges:
+        print("no dead edge" + (" (the symmetries that would kill edges are declared)"
+                                if any(e.reversed_edges for e in f.effects) else ""))
+        return 0
+    print(f"dead unless declared: edge(s) {', '.join(map(str, f.dead_edges))}")
+    print("what to do, either:")
+    for e in f.undeclared_with_dead_edges():
+        print(f"  - declare the {e.label} (kppaf symmetries {mesh_path} --apply {file} --keep {e.suggestion + 1}): "
+              f"{DECLARE_CONSEQUENCE}")
+    if f.proposed_edges is not None:
+        print("  - or use this edge graph, which no shape symmetry reverses (12 edges, connected, short ones "
+              f"first): {json.dumps([list(e) for e in f.proposed_edges])}")
+    else:
+        print(f"  - no edge graph avoids them: {f.why_no_proposal}")
+    return 0
+
+
 def dataset(
     dir: Annotated[Positional[Path], arg(metavar="DIR")],
     /,
@@ -593,7 +659,7 @@ class DecodeOptions:
     min_fraction: _knob("min_fraction", "The fraction of PAF samples that must support an edge") = None
     min_keypoints: _knob("min_keypoints", "Instances with fewer keypoints are dropped", int) = None
     ransac_threshold_px: _knob("ransac_threshold_px", "The PnP-RANSAC inlier threshold in pixels") = None
-    zoom_px: Annotated[float | None, _shown(_STORED)] = None
+    zoom_px: Annotated[float | None, _optional(_STORED)] = None
     """A second, zoom-in pass: each instance re-predicted on a crop in which it spans this many network-input
     pixels (0: one pass only)."""
 
@@ -1087,10 +1153,12 @@ def author(
     host: str = "127.0.0.1",
     units: Units = "auto",
     write_dir: Annotated[Path | None, _optional("the folder of --keypoints, else the current one")] = None,
+    evaluation: Annotated[Path | None, _optional("none; the File tab can load one")] = None,
 ) -> int:
     """Author a keypoint set in the browser: click on the mesh to place keypoints (ray cast on the server
     against the full mesh), drag them along the surface, farthest-point sample, edit the PAF edges and the
-    symmetries, preview the training labels with an exact K, check a quality report, save, load and export
+    symmetries, see which edges training cannot learn (the shape's symmetries, as kppaf quality), preview
+    the training labels with an exact K, check a quality report, save, load and export
     them as a BOP models_info.json entry or a COCO keypoints category. Serves http://HOST:PORT until Ctrl-C;
     every tab shows the same set.
 
@@ -1103,6 +1171,9 @@ def author(
         units: Units of the mesh file; auto takes an extent under 2 to mean metres.
         write_dir: The folder the page's Save and Export may write in: a file name typed in the page cannot
             reach other folders.
+        evaluation: An evaluation of a model trained on this set (the --out folder of kppaf eval): keypoints
+            coloured by their median 2D error (results.json), edges by their PAF support (edges.json of
+            kppaf eval --edges).
     """
     import signal
     import time
@@ -1111,7 +1182,8 @@ def author(
     from kppaf_core.hosts import is_loopback
 
     logging.getLogger("websockets.server").addFilter(_one_line_handshake_errors)
-    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir)
+    app = start(mesh, keypoints=keypoints, host=host, port=port, units=units, write_dir=write_dir,
+                evaluation=evaluation)
     if not is_loopback(host):
         print(f"warning: listening on {host}: anyone who can reach this machine can edit the keypoints",
               file=sys.stderr)
@@ -1316,6 +1388,7 @@ COMMANDS = {
     "validate": validate,
     "export": export,
     "symmetries": symmetries,
+    "quality": quality,
     "author": author,
     "predict": predict,
     "eval": eval_,
