@@ -1409,6 +1409,7 @@ SUMMARIES = {
     "validate": "check a keypoint-set file, every problem with its JSON path",
     "export": "export a keypoint set for training (bop, coco, pvnet, json)",
     "symmetries": "suggest symmetries from a mesh's geometry, optionally write them into a set",
+    "quality": "training foresight: the PAF edges and keypoints a shape's symmetry makes unlearnable",
     "author": "author a keypoint set in the browser",
     "dataset": "summarise a BOP or YCB-Video dataset, or write a BOP copy of a YCB-Video root",
     "synth": "render a synthetic BOP dataset of the objects of keypoint sets",
@@ -1469,7 +1470,7 @@ def _subcommand_help(argv: list[str]) -> int:
             code = stop.code
     # The config dataclasses' optional fields (config.py has no tyro): the same words as _optional's, padded
     # to the placeholder's width so that tyro's boxes stay aligned.
-    text = buf.getvalue().replace("(default: None)", "(optional)     ")
+    text = buf.getvalue().replace("(default: None)", "(optional)     ").replace("(default: )", "(optional) ")
     folded = f"[{argv[0].upper()} OPTIONS]"
     required = _required_options(argv[0])
     head, _, rest = text.partition("\n")
