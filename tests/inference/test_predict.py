@@ -167,3 +167,51 @@ def test_a_batch_of_images_of_different_sizes_predicts_what_each_image_alone_doe
     with pytest.raises(ValueError, match="2 images but 1 intrinsics"):
         predictor.predict_many(images[:2], Ks[:1])
     assert predictor.predict_many([], []) == []
+
+
+def test_zoom_in_pass_and_keypoint_shift(tmp_path_factory):
+    """decode.zoom_px: the instances of the first pass are predicted again on crops at a fixed size, one
+    network call for the image, and stay in the image's pixels (the box found again near where it was);
+    decode.keypoint_shift_px moves each decoded keypoint along the ray from its instance's centre before
+    PnP, and must have one value per keypoint."""
+    import dataclasses
+
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.inference.predict import shift_from_centre
+    from web_support import BOX_CHECKPOINT, box_dataset, one_torch_thread
+
+    ds = BopDataset(box_dataset(tmp_path_factory))
+    frame = next(f for split in ds.splits() for f in ds.frames(split))
+    image = frame.load_rgb()
+    with one_torch_thread():
+        predictor = Predictor.from_checkpoint(BOX_CHECKPOINT)
+        first = predictor(image, frame.K)
+        calls = []
+        backend = predictor.backend
+
+        class Counted:  # the same network, its calls' input shapes kept
+            kind = backend.kind
+
+            def __call__(self, x):
+                calls.append(x.shape)
+                return backend(x)
+
+        predictor.backend = Counted()
+        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, zoom_px=160.0)
+        zoomed = predictor(image, frame.K)
+        predictor.backend = backend
+        posed = [i for i in first.instances if i.has_pose]
+        assert posed and "zoom" in zoomed.timings_ms
+        n_scales = len(predictor.decode_cfg.scales)
+        assert len(calls) == n_scales + 1 and calls[-1][2:] == tuple(predictor.input_hw)  # then the crops at once
+        assert len(zoomed.instances) == len(first.instances)
+        for a, b in zip(first.instances, zoomed.instances):
+            ok = np.isfinite(a.uv_px).all(1) & np.isfinite(b.uv_px).all(1)
+            assert np.linalg.norm(a.uv_px[ok] - b.uv_px[ok], axis=1).mean() < 40  # the same box, not another
+        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, zoom_px=0.0, keypoint_shift_px=(3.0,) * 8)
+        shifted = predictor(image, frame.K)
+        a, b = first.instances[0], shifted.instances[0]
+        np.testing.assert_allclose(b.uv_px, shift_from_centre(a.uv_px, np.full(8, 3.0 / 0.5)), atol=1e-6)
+        predictor.decode_cfg = dataclasses.replace(predictor.decode_cfg, keypoint_shift_px=(1.0,) * 3)
+        with pytest.raises(ValueError, match="keypoint_shift_px has 3 values; these objects have 8 keypoints"):
+            predictor(image, frame.K)
