@@ -39,6 +39,12 @@ def wait_for(what: str, condition: Callable[[], object], timeout: float = 20.0):
     pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
 
 
+def close_pages(chromium) -> None:
+    """Close the pages the test opened (the persistent context keeps its first, blank one)."""
+    for page in chromium.pages[1:]:
+        page.close()
+
+
 def open_app(chromium, url: str):
     page = chromium.new_page()
     page.set_default_timeout(30_000)
@@ -149,6 +155,7 @@ def test_author_a_keypoint_set_in_the_browser(chromium, tmp_path):
         wait_for("the autosave", lambda: autosave.exists() and "front_label" in autosave.read_text(), timeout=2.0)
         assert kps.load(autosave).model_dump()["keypoints"] == ks.model_dump()["keypoints"]
     finally:
+        close_pages(chromium)  # an open page keeps rendering the scene (a core of software WebGL) for the session
         app.stop()
 
 
@@ -233,4 +240,5 @@ def test_the_sugar_box_shows_its_dead_edges_remedies_and_a_loaded_evaluation(chr
         wait_for("the evaluation's colours again", lambda: app.gui_eval_colour.value)
         wait_for("edge 1 (-0.01) red", lambda: app._drawn_edges[0][4][1] == DEAD_RGB)
     finally:
+        close_pages(chromium)  # an open page keeps rendering the scene (a core of software WebGL) for the session
         app.stop()
