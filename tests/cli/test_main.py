@@ -579,7 +579,9 @@ def test_eval_skips_the_vsd_of_a_points_only_class_and_says_so(tmp_path):
     assert "009_gelatin_box" in result.stderr and "points.xyz" in result.stderr and "no faces" in result.stderr
     ratios = {k: d["median_depth_ratio"] for k, d in doc["diagnostics"].items()}
     line = next(ln for ln in result.stdout.splitlines() if ln.startswith("median depth ratio"))
-    assert f"002_master_chef_can {ratios['1']:.2f}" in line and f"009_gelatin_box {ratios['8']:.2f}" in line
+    shown = {k: "-" if r is None else f"{r:.2f}" for k, r in ratios.items()}  # "-": no instance matched
+    assert ratios["1"] is not None
+    assert f"002_master_chef_can {shown['1']}," in line and f"009_gelatin_box {shown['8']}" in line
 
 
 DEMO_BOX = REPO / "keypoint_sets" / "demo_models" / "box.pt"
