@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from kppaf_core.config import DecodeConfig, LabelConfig, PeakConfig
+from kppaf_core.config import DataConfig, DecodeConfig, LabelConfig, PeakConfig
 from kppaf_core.data.layout import frame_index, open_dataset
-from kppaf_core.evaluation.bias import depth_ratio, keypoint_scale_ratio
+from kppaf_core.evaluation.bias import depth_ratio, keypoint_scale_ratio, nearest
 from kppaf_core.geometry import project
-from kppaf_core.inference.predict import Predictor, decode, scaled_hw
-from kppaf_core.learning.dataset import PoseDataset, frame_keypoints
+from kppaf_core.inference.predict import Predictor, decode, keypoint_distance, scaled_hw
+from kppaf_core.learning.dataset import PoseDataset, frame_keypoints, letterbox
 
 VARIANTS = {
     # name: (input scale, decoder change); the maps of a scale are decoded on that scale's own grid.
@@ -63,8 +63,7 @@ def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max
     base_cfg = pred.decode_cfg
     lab_cfg = LabelConfig()
     labels_ds = PoseDataset(frames, objs, train=False, labels=lab_cfg,
-                            data=__import__("kppaf_core.config", fromlist=["DataConfig"]).DataConfig(
-                                input_hw=pred.input_hw, augment=False))
+                            data=DataConfig(input_hw=pred.input_hw, augment=False))
     stats = {v: defaultdict(lambda: {"scale": [], "depth": [], "err": []}) for v in variants}
     for fi, frame in enumerate(frames):
         rgb = frame.load_rgb()
@@ -80,7 +79,6 @@ def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max
             if v == "labels":
                 item = labels_ds[fi]
                 hm, pf = item["heatmaps"], item["pafs"]
-                from kppaf_core.learning.dataset import letterbox
                 A, hw = letterbox(rgb.shape[:2], pred.input_hw), pred.input_hw
             elif change == "resample":
                 cfg2 = DecodeConfig(**{**base_cfg.__dict__, "scales": (scale,)})
@@ -107,16 +105,11 @@ def run(dataset_root: str, checkpoint: str, split: str, variants: list[str], max
                         continue
                     c, _ = project(spec.xyz_mm.mean(0, keepdims=True), inst.R_cam_obj, inst.t_cam_obj_mm, frame.K)
                     size = np.linalg.norm(uv_t[n] - c, axis=1).mean()
-                    best, best_d = None, np.inf
-                    for i in mine:
-                        ok = np.isfinite(i.uv_px).all(1)
-                        if ok.sum() < 4:
-                            continue
-                        d = np.linalg.norm(i.uv_px[ok] - uv_t[n][ok], axis=1).mean()
-                        if d < best_d:
-                            best, best_d = i, d
-                    if best is None or best_d > size:
+                    m = nearest([i.uv_px for i in mine], uv_t[n], max_px=size, min_shared=4)
+                    if m is None:
                         continue
+                    best = mine[m]
+                    best_d = keypoint_distance(best.uv_px, uv_t[n])
                     s = stats[v][spec.obj_id]
                     s["scale"].append(keypoint_scale_ratio(best.uv_px, uv_t[n], c[0]))
                     s["err"].append(best_d)

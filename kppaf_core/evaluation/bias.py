@@ -42,12 +42,28 @@ def keypoint_scale_ratio(uv_pred_px: np.ndarray, uv_true_px: np.ndarray, centre_
 def depth_ratio(t_est_mm: np.ndarray, t_gt_mm: np.ndarray) -> float:
     """Estimated over true distance of the object origin from the camera centre (1 when right; 1.38 is
     38 % too far)."""
-    t_est_mm = np.asarray(t_est_mm, np.float64).reshape(3)
+    from kppaf_core.evaluation.metrics import depth_lateral
+
     t_gt_mm = np.asarray(t_gt_mm, np.float64).reshape(3)
-    n = np.linalg.norm(t_gt_mm)
-    if not n > 0:
+    if not np.linalg.norm(t_gt_mm) > 0:
         raise ValueError(f"t_gt_mm should be away from the camera centre, got {t_gt_mm.tolist()}")
-    return float(np.linalg.norm(t_est_mm) / n)
+    return depth_lateral(t_est_mm, t_gt_mm)[0]
+
+
+def nearest(candidates: list, uv_true_px: np.ndarray, *, max_px: float, min_shared: int = 1):
+    """The candidate ``(K, 2)`` keypoint array nearest ``uv_true_px`` (``predict.keypoint_distance``: the mean
+    over the keypoints both have, at least ``min_shared``), or None when none is within ``max_px``; its index
+    too."""
+    from kppaf_core.inference.predict import keypoint_distance
+
+    best, best_d = None, np.inf
+    for n, uv in enumerate(candidates):
+        if (np.isfinite(uv).all(axis=1) & np.isfinite(uv_true_px).all(axis=1)).sum() < min_shared:
+            continue
+        d = keypoint_distance(uv, uv_true_px)
+        if d < best_d:
+            best, best_d = n, d
+    return best if best_d <= max_px else None
 
 
 def radial_bias(predictor, frames, *, max_error_px: float = 24.0, min_visib: float = 0.5,
@@ -89,15 +105,10 @@ def radial_bias(predictor, frames, *, max_error_px: float = 24.0, min_visib: flo
                     if inst.visib_fract is not None and inst.visib_fract < min_visib:
                         continue
                     t = apply_affine(A, uv_true[n])  # (K, 2) input pixels
-                    best, best_d = None, np.inf
-                    for uv in mine:
-                        ok = np.isfinite(uv).all(axis=1)
-                        if ok.sum() >= 2:
-                            d = float(np.linalg.norm(uv[ok] - t[ok], axis=1).mean())
-                            if d < best_d:
-                                best, best_d = uv, d
-                    if best is None or best_d > max_error_px:
+                    m = nearest(mine, t, max_px=max_error_px, min_shared=2)
+                    if m is None:
                         continue
+                    best = mine[m]
                     ok = np.isfinite(best).all(axis=1)
                     c = best[ok].mean(axis=0)
                     for k in np.flatnonzero(ok):
@@ -161,14 +172,9 @@ def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1,
                 for oid, gts in truth.items():
                     posed = [i for i in found if i.obj_id == oid and i.has_pose]
                     for uv_t, t_gt, size in gts:
-                        best, best_d = None, np.inf
-                        for i in posed:
-                            ok = np.isfinite(i.uv_px).all(axis=1)
-                            d = float(np.linalg.norm(i.uv_px[ok] - uv_t[ok], axis=1).mean()) if ok.any() else np.inf
-                            if d < best_d:
-                                best, best_d = i, d
-                        if best is not None and best_d <= size:
-                            ratios[oid][g].append(depth_ratio(best.t_cam_obj_mm, t_gt))
+                        m = nearest([i.uv_px for i in posed], uv_t, max_px=size)
+                        if m is not None:
+                            ratios[oid][g].append(depth_ratio(posed[m].t_cam_obj_mm, t_gt))
     shifts = np.zeros(n_kp)
     report: dict[int, dict] = {}
     for spec, (hs, _) in zip(objects, channel_slices(objects)):

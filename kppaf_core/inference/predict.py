@@ -218,7 +218,7 @@ def _posed(obj: ObjectSpec, insts: list[Instance], K: np.ndarray, A_img_in: np.n
     return out
 
 
-def _keypoint_distance(a: np.ndarray, b: np.ndarray) -> float:
+def keypoint_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Mean distance between two instances' keypoints ``(K, 2)`` where both have them (inf: none shared)."""
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     return float(np.linalg.norm(a[ok] - b[ok], axis=1).mean()) if ok.any() else float("inf")
@@ -467,5 +467,5 @@ class Predictor:
             posed = [f for f in found if f.has_pose]
             if not posed:
                 continue
-            out[n] = min(posed, key=lambda f: _keypoint_distance(f.uv_px, first.uv_px))
+            out[n] = min(posed, key=lambda f: keypoint_distance(f.uv_px, first.uv_px))
         return out
