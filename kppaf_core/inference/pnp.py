@@ -147,7 +147,7 @@ def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: 
             # find that same full set and refit it with SQPnP, so its ~0.1 ms are saved.
             ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
             everyone = ok and np.count_nonzero(_reproj_err(obj, img, K, rvec, tvec) <= thr) == n
-        candidates = [(rvec, tvec)] if everyone else []
+        ransac = None
         if not everyone:
             ok, rvec, tvec, inl = cv2.solvePnPRansac(
                 obj, img, K, None, iterationsCount=cfg.iterations, reprojectionError=thr,
@@ -155,13 +155,18 @@ def _fit(obj: np.ndarray, img: np.ndarray, idx: np.ndarray, num_points: int, K: 
             if not ok or inl is None or len(inl) < 3:
                 return None
             inl = inl.ravel()
-            candidates.append((rvec, tvec))
+            ransac = (rvec, tvec)
             if cfg.method == "sqpnp":
-                ok, rvec, tvec = cv2.solvePnP(obj[inl], img[inl], K, None, flags=cv2.SOLVEPNP_SQPNP)
+                ok, r, t = cv2.solvePnP(obj[inl], img[inl], K, None, flags=cv2.SOLVEPNP_SQPNP)
                 if ok:
-                    candidates.append((rvec, tvec))
+                    rvec, tvec = r, t
+        candidates = [(rvec, tvec)]
         o, i = (obj, img) if inl is None else (obj[inl], img[inl])
-        candidates += _planar_starts(o, i, K)
+        planar = _planar_starts(o, i, K)
+        if planar:  # near-planar points have two poses: every start competes, refined, on its error
+            if ransac is not None and ransac[0] is not rvec:
+                candidates.append(ransac)
+            candidates += planar
         if cfg.refine:
             candidates = [cv2.solvePnPRefineLM(o, i, K, None, r.copy(), t.copy()) for r, t in candidates]
         if len(candidates) > 1:  # the lowest sum of squared reprojection errors, what LM minimises
@@ -204,10 +209,11 @@ def _planar_starts(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> list[tupl
     if len(obj) < 4:
         return []
     c = obj.mean(axis=0)
-    _, sv, vt = np.linalg.svd(obj - c)
-    if not sv[2] <= _NEAR_PLANAR * sv[0]:
+    d = obj - c
+    w, v = np.linalg.eigh(d.T @ d)  # (3,) ascending, the squared singular values of d
+    if not w[0] <= _NEAR_PLANAR**2 * w[2]:
         return []
-    flat = c + (obj - c) @ vt[:2].T @ vt[:2]  # (n, 3) on the plane
+    flat = c + d @ v[:, 1:] @ v[:, 1:].T  # (n, 3) on the plane of the two largest axes
     try:
         n, rs, ts, _ = cv2.solvePnPGeneric(flat, img, K, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
