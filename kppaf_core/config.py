@@ -732,6 +732,16 @@ class SynthConfig:
     """Fraction of frames passed through JPEG compression at a quality in jpeg_quality."""
     jpeg_quality: tuple[int, int] = _num((50, 95), 1, 100, integer=True, pair=True)
     """Range of the JPEG quality of compressed frames."""
+    # -- the engine (issue 26); the default draws the same frames as before these fields existed ------------
+    engine: Literal["embree", "mitsuba"] = "embree"
+    """Who renders the colour image. embree: kppaf's ray caster (Lambert or Blinn-Phong, hard shadows, one
+    light; fast). mitsuba: Mitsuba 3's path tracer (table scenes; principled materials, an environment and
+    1-3 area lights, indirect light; needs pip install 'kppaf[render]' and LLVM 16+, some 4 CPU-seconds a
+    640x480 frame at 16 spp). Masks, depth and ground truth are the ray caster's in both."""
+    spp: int = _num(16, 1, None, integer=True)
+    """engine mitsuba: samples per pixel (16-32 leave a grain close to a real sensor's noise)."""
+    bounces: int = _num(3, 0, None, integer=True)
+    """engine mitsuba: indirect bounces of the light paths (0: direct light only)."""
     # Frame i is a test frame when floor((i+1) f) > floor(i f): at f = 1 there would be no training frame.
     test_fraction: float = _num(0.2, 0.0, 1.0, hi_open=True)
     """Fraction of frames in the test split; frame i is a test frame when floor((i+1) f) > floor(i f)."""
@@ -748,6 +758,7 @@ class SynthConfig:
         if len(self.image_hw) != 2:
             raise ValueError(f"render.image_hw {self.image_hw!r}: should be (height, width)")
         _check_choice(self, "render", "scene", ("floating", "table"))
+        _check_choice(self, "render", "engine", ("embree", "mitsuba"))
         if isinstance(self.distractor_meshes, str) or not all(
                 isinstance(m, str) for m in self.distractor_meshes):
             raise ValueError(f"render.distractor_meshes {self.distractor_meshes!r}: should be a list of file paths")

@@ -96,7 +96,8 @@ def _lazy(module: str, name: str) -> Callable[[bool], BenchEntry]:
     return run
 
 
-BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
+# A benchmark gives one entry, or several measured in one run (synth: the table frame and Mitsuba's).
+BENCHMARKS: dict[str, Callable[[bool], BenchEntry | list[BenchEntry]]] = {
     "decode": _lazy("kppaf_core.cli.bench_decode", "bench_decode"),
     "decode21": _lazy("kppaf_core.cli.bench_decode", "bench_decode21"),
     "labels": _lazy("kppaf_core.cli.bench_labels", "bench_labels"),
@@ -104,7 +105,8 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry]] = {
     "adds": _lazy("kppaf_core.cli.bench_metrics", "bench_adds"),
     "fps": bench_fps,
     "render": _lazy("kppaf_core.cli.bench_render", "bench_render"),
-    "synth": _lazy("kppaf_core.cli.bench_render", "bench_synth_table"),
+    "synth": _lazy("kppaf_core.cli.bench_render", "bench_synth"),  # the table frame, and Mitsuba's
+    "synth_mitsuba": _lazy("kppaf_core.cli.bench_render", "bench_synth_mitsuba"),
     "click": _lazy("kppaf_core.cli.bench_app", "bench_click"),
     "author": _lazy("kppaf_core.cli.bench_app", "bench_author_start"),
     "inspect": _lazy("kppaf_core.cli.bench_web", "bench_inspect"),
@@ -130,5 +132,9 @@ def run(names: list[str] | None = None, *, quick: bool = False) -> list[BenchEnt
     unknown = [n for n in selected if n not in BENCHMARKS]
     if unknown:
         raise ValueError(f"unknown benchmarks {unknown}; choose from {list(BENCHMARKS)}")
+    out: list[BenchEntry] = []
     with threadpool_limits(1):
-        return [BENCHMARKS[n](quick) for n in selected]
+        for n in selected:
+            entry = BENCHMARKS[n](quick)
+            out += entry if isinstance(entry, list) else [entry]
+    return out

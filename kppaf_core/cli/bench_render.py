@@ -10,6 +10,7 @@ is favoured). trimesh's pure-numpy ``ray_triangle`` intersector is not used as t
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Callable
@@ -125,3 +126,42 @@ def bench_synth_table(quick: bool = False) -> BenchEntry:
     base = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, lambert, targets, pool, []), frames)
     return BenchEntry("synth_table_frame_640x480", value, "ms", None, "synth_floating_lambert_frame", base,
                       base / value)
+
+
+def bench_synth_mitsuba(quick: bool = False, spp: int | None = None) -> BenchEntry:
+    """CPU milliseconds per 640 x 480 table-top frame path-traced by Mitsuba (``kppaf synth --render.engine
+    mitsuba``, the default ``render.spp`` and bounces) against the ray caster's table frame of the same scenes
+    (the same settings otherwise) in the same run: ``ratio`` is how many times cheaper the ray caster's frame
+    is, inverted (below 1). CPU time of the whole process, all of Dr.Jit's threads counted. The demo objects."""
+    from kppaf_core.config import SynthConfig
+    from kppaf_core.data import synth
+
+    sets = [_DEMO.parent / f"{n}.json" for n in ("box", "can", "bowl")]
+    targets = synth._load_targets(sets)
+    pool = synth._distractor_pool()
+    table = SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1,
+                        motion_blur_fraction=0.15, jpeg_fraction=0.5)
+    mitsuba = dataclasses.replace(table, engine="mitsuba", **({} if spp is None else {"spp": spp}))
+    kit_m = synth._table_kit(mitsuba, targets, pool)
+    kit_e = synth._table_kit(table, targets, pool)
+    frames = range(2 if quick else 6)
+    value = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, mitsuba, targets, pool, [], kit_m), frames)
+    base = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, table, targets, pool, [], kit_e), frames)
+    return BenchEntry(f"synth_mitsuba_frame_640x480_{mitsuba.spp}spp", value, "ms", None,
+                      "synth_table_frame_640x480", base, base / value,
+                      note=f"Mitsuba {mitsuba.spp} spp, {mitsuba.bounces} bounces: {value / 1e3:.1f} CPU-s a frame, "
+                           f"{3.6e6 / value:.0f} frames per CPU-hour; the ray caster's: {base / 1e3:.2f} CPU-s")
+
+
+def bench_synth(quick: bool = False) -> list[BenchEntry]:
+    """The table frame against the floating one, and Mitsuba's frame against the table frame (when Mitsuba
+    is installed: ``pip install 'kppaf[render]'``)."""
+    from kppaf_core.data import mitsuba_engine
+
+    entries = [bench_synth_table(quick)]
+    try:
+        mitsuba_engine.mitsuba()
+    except mitsuba_engine.MitsubaUnavailable as e:
+        print(f"synth_mitsuba: skipped, {e}")
+        return entries
+    return entries + [bench_synth_mitsuba(quick)]

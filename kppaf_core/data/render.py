@@ -121,6 +121,10 @@ class RenderModel:
         bounds_mm: ``(2, 3) float64`` axis-aligned bounding box (min, max).
         colour_source: ``"texture"``, ``"vertex"``, ``"face"`` or ``"flat"``.
         texture_rgb: ``(Ht, Wt, 3) uint8`` texture, row 0 at the top (UV v = 1), or None.
+        uv: ``(V, 2) float64`` texture coordinates of the vertices (with ``texture_rgb``), or None.
+        vertex_rgb: ``(V, 3) float32`` vertex colours in [0, 1] (colour source ``"vertex"``), or None.
+        face_rgb: ``(F, 3) float32`` face colours in [0, 1] (colour source ``"face"``), or None.
+        flat_rgb: ``(3,) float32`` the colour of a ``"flat"`` mesh.
         uses_embree: whether the intersector is Embree's.
     """
 
@@ -168,10 +172,13 @@ class RenderModel:
         self._bary_solver = np.stack([row_v, row_w], axis=1)  # (F, 2, 3)
 
         self.texture_rgb: np.ndarray | None = None
+        self.uv: np.ndarray | None = None
+        self.vertex_rgb: np.ndarray | None = None
+        self.face_rgb: np.ndarray | None = None
         self._face_uv: np.ndarray | None = None
         self._vertex_rgb: np.ndarray | None = None
         self._face_rgb: np.ndarray | None = None
-        self._flat_rgb = np.asarray(flat_rgb, dtype=np.float32).reshape(3)
+        self.flat_rgb = self._flat_rgb = np.asarray(flat_rgb, dtype=np.float32).reshape(3)
         if uv is not None and texture_rgb is not None:
             uv = np.asarray(uv, dtype=np.float64)
             tex = np.asarray(texture_rgb)
@@ -182,19 +189,21 @@ class RenderModel:
             # Kept as uint8: a 4096 x 4096 texture is 48 MiB so, 192 MiB as float32; the four texels of
             # each bilinear sample are converted after the gather instead.
             self.texture_rgb = np.ascontiguousarray(tex)
+            self.uv = uv
             self._face_uv = uv[faces]  # (F, 3, 2)
             self.colour_source = "texture"
         elif vertex_rgb is not None:
             vrgb = np.asarray(vertex_rgb, dtype=np.float32)
             if vrgb.shape != (len(vertices), 3):
                 raise ValueError(f"vertex_rgb should be ({len(vertices)}, 3), got {vrgb.shape}")
+            self.vertex_rgb = vrgb
             self._vertex_rgb = vrgb[faces]  # (F, 3, 3)
             self.colour_source = "vertex"
         elif face_rgb is not None:
             frgb = np.asarray(face_rgb, dtype=np.float32)
             if frgb.shape != (len(faces), 3):
                 raise ValueError(f"face_rgb should be ({len(faces)}, 3), got {frgb.shape}")
-            self._face_rgb = frgb
+            self.face_rgb = self._face_rgb = frgb
             self.colour_source = "face"
         else:
             self.colour_source = "flat"

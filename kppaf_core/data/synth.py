@@ -578,6 +578,8 @@ class _TableKit:
     target_rests: list[Any]  # tabletop.Resting per target
     distractors: list[_Distractor]  # the primitive pool, then the distractor meshes
     distractor_rests: list[Any]
+    mitsuba: Any = None  # mitsuba_engine.MitsubaRenderer with render.engine mitsuba
+    textured: list[Any] = field(default_factory=list)  # per distractor: its textured RenderModel (meshes), or None
 
 
 def _load_distractor_meshes(files: Sequence[str]) -> list[_Distractor]:
@@ -591,14 +593,40 @@ def _load_distractor_meshes(files: Sequence[str]) -> list[_Distractor]:
     return out
 
 
+def _textured_model(path: str) -> Any:
+    """The RenderModel of a mesh file with its own colours, or None for one without (or with a broken
+    material library: its shape is still used)."""
+    from kppaf_core.data import render
+    from kppaf_core.objects.mesh import MeshError, load_mesh
+
+    try:
+        model = render.RenderModel.from_mesh(load_mesh(Path(path), "auto").mesh)
+    except MeshError as e:
+        _LOG.info("%s: rendered without its colours (%s)", path, e)
+        return None
+    return None if model.colour_source == "flat" else model
+
+
 def _table_kit(cfg: SynthConfig, targets: Sequence[_Target], pool: Sequence[_Distractor]) -> _TableKit:
     from kppaf_core.data import tabletop
 
     distractors = list(pool) + _load_distractor_meshes(cfg.distractor_meshes)
+    renderer, textured = None, []
+    if cfg.engine == "mitsuba":
+        from kppaf_core.data import mitsuba_engine
+
+        try:
+            renderer = mitsuba_engine.MitsubaRenderer(cfg.K, cfg.image_hw, spp=cfg.spp, bounces=cfg.bounces)
+        except mitsuba_engine.MitsubaUnavailable as e:
+            raise SynthError(str(e)) from None
+        # Mitsuba shows the distractor meshes with their own textures where they have them (the ray caster
+        # only needs their shape); the others get a random colour or pattern, as the primitives do.
+        textured = [None] * len(pool) + [_textured_model(f) for f in cfg.distractor_meshes]
     return _TableKit(
         target_rests=[tabletop.resting_poses(t.vertices_mm, np.asarray(t.mesh.faces)) for t in targets],
         distractors=distractors,
-        distractor_rests=[tabletop.resting_poses(d.model.vertices_mm, d.model.faces) for d in distractors])
+        distractor_rests=[tabletop.resting_poses(d.model.vertices_mm, d.model.faces) for d in distractors],
+        mitsuba=renderer, textured=textured)
 
 
 def _distractor_meshes_sha256(files: Sequence[str]) -> str | None:
@@ -636,9 +664,10 @@ def _camera_effects(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndarray)
 
 
 def _draw_table_scene(rng: np.random.Generator, cfg: SynthConfig, targets: Sequence[_Target], kit: _TableKit,
-                      background: np.ndarray) -> tuple[Any, list[_Placed], int]:
-    """Render a table scene: the render result, the targets placed (first in the result's items) and the
-    number of distractors (after them; the table and floor come last)."""
+                      background: np.ndarray) -> tuple[Any, list[_Placed], int, Any, list[int]]:
+    """Render a table scene: the render result, the targets placed (first in the result's items), the
+    number of distractors (after them; the table and floor come last), the sampled ``tabletop.TableScene``
+    and each distractor's index into ``kit.distractors``."""
     from kppaf_core.data import render, tabletop
 
     chosen, _ = _choose_objects(rng, cfg, len(targets))
@@ -656,7 +685,30 @@ def _draw_table_scene(rng: np.random.Generator, cfg: SynthConfig, targets: Seque
     items += scene.planes
     result = render.render(items, cfg.K, cfg.image_hw, light=scene.light, background=background,
                            shadows=cfg.shadows, casters=range(n_obj))
-    return result, placed, len(scene.distractors)
+    return result, placed, len(scene.distractors), scene, [k for k, _, _ in scene.distractors]
+
+
+def _mitsuba_rgb(seed: int, i: int, cfg: SynthConfig, targets: Sequence[_Target], kit: _TableKit,
+                 placed: Sequence[_Placed], scene: Any, kinds: Sequence[int]) -> np.ndarray:
+    """The colour image of a sampled table scene path-traced by Mitsuba, ``(H, W, 3) float32`` grey levels.
+
+    Its randomness (materials, lights, the sampler's seed) comes from its own stream, ``[seed, i, 1]``, so
+    the scene itself is the one the ray caster draws for frame ``i``."""
+    from kppaf_core.data import mitsuba_engine
+
+    rng = np.random.default_rng([seed, i, 1])
+    items = [(targets[p.index].model, p.R, p.t) for p in placed]
+    own = [kit.textured[k] if k < len(kit.textured) else None for k in kinds]
+    items += [(own[j] if own[j] is not None else kit.distractors[k].model, R, t)
+              for j, (k, R, t) in enumerate(scene.distractors)]
+    items += [(m, R, t) for m, R, t in scene.planes]
+    kinds_ = ["target"] * len(placed) + ["distractor"] * len(scene.distractors) + ["plane"] * len(scene.planes)
+    R_cw, t_cw = scene.R_cam_world, scene.t_cam_world
+    aim_world = R_cw.T @ (np.mean([p.centre_cam for p in placed], axis=0) - t_cw)
+    look = mitsuba_engine.sample_look(rng, kinds_, R_cw, t_cw, aim_world, _procedural,
+                                      textured_clutter=[o is not None for o in own])
+    hdr = kit.mitsuba.render(items, look, seed=int(rng.integers(2**31)))
+    return mitsuba_engine.expose(hdr, look.exposure_key)
 
 
 def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target], pool: Sequence[_Distractor],
@@ -671,10 +723,13 @@ def _draw_frame(i: int, seed: int, cfg: SynthConfig, targets: Sequence[_Target],
             raise ValueError("table scenes need the objects' resting poses (kit)")
         background = _background(rng, cfg, background_files)
         for attempt in range(4):
-            result, placed, n_dis = _draw_table_scene(rng, cfg, targets, kit, background)
+            result, placed, n_dis, scene, kinds = _draw_table_scene(rng, cfg, targets, kit, background)
             vis = _Visibility.of(result, len(placed))
             if vis.fract.max() >= cfg.min_visib_fract:
                 break
+        if kit.mitsuba is not None:
+            rgb = _mitsuba_rgb(seed, i, cfg, targets, kit, placed, scene, kinds)
+            return _finish_frame(rng, cfg, i, targets, dataclasses.replace(result, rgb=rgb), placed, 0, vis)
         return _finish_frame(rng, cfg, i, targets, result, placed, n_dis, vis)
     chosen, _ = _choose_objects(rng, cfg, len(targets))
     background = _background(rng, cfg, background_files)
@@ -879,13 +934,18 @@ def _settings(seed: int, cfg: SynthConfig, targets: Sequence[_Target], backgroun
     }
 
 
-def _notes(targets: Sequence[_Target], frames: int) -> dict[str, Any]:
+def _notes(targets: Sequence[_Target], frames: int, cfg: SynthConfig | None = None) -> dict[str, Any]:
     """Recorded for people, not compared."""
     from kppaf_core import __version__
 
-    return {"kppaf_version": __version__, "frames": frames,
-            "keypoint_sets": [{"file": str(t.keypoint_file), "sha256": t.keypoint_sha256, "name": t.name}
-                              for t in targets]}
+    notes = {"kppaf_version": __version__, "frames": frames,
+             "keypoint_sets": [{"file": str(t.keypoint_file), "sha256": t.keypoint_sha256, "name": t.name}
+                               for t in targets]}
+    if cfg is not None and cfg.engine == "mitsuba":
+        from kppaf_core.data import mitsuba_engine
+
+        notes["renderer"] = {"mitsuba": mitsuba_engine.mitsuba().__version__, "variant": mitsuba_engine.VARIANT}
+    return notes
 
 
 def _differences(old: Any, new: Any, where: str) -> list[str]:
@@ -1015,12 +1075,15 @@ def synthesize(keypoint_files: Sequence[Path | str], out_dir: Path | str, *, fra
     out_dir = Path(out_dir)
     keypoint_files = [Path(p) for p in (keypoint_files if not isinstance(keypoint_files, (str, os.PathLike))
                                         else [keypoint_files])]
+    if cfg.engine == "mitsuba" and cfg.scene != "table":
+        raise SynthError("render.engine mitsuba renders table scenes (physically lit rooms, not objects pasted "
+                         "on a background image): add --render.scene table")
     targets = _load_targets(keypoint_files)
     background_files, backgrounds_sha = _list_backgrounds(cfg.backgrounds_dir)
-    recorded = _check_or_start(out_dir, _settings(seed, cfg, targets, backgrounds_sha), _notes(targets, 0))
-    _write_models(out_dir, cfg, targets)
     pool = _distractor_pool()
-    kit = _table_kit(cfg, targets, pool) if cfg.scene == "table" else None
+    kit = _table_kit(cfg, targets, pool) if cfg.scene == "table" else None  # before anything is written
+    recorded = _check_or_start(out_dir, _settings(seed, cfg, targets, backgrounds_sha), _notes(targets, 0, cfg))
+    _write_models(out_dir, cfg, targets)
 
     from tqdm import tqdm
 
@@ -1060,7 +1123,7 @@ def synthesize(keypoint_files: Sequence[Path | str], out_dir: Path | str, *, fra
             scene.flush()
     before = int(recorded.get("notes", {}).get("frames", 0))
     if frames > before:  # informative only: completeness is judged frame by frame
-        recorded["notes"] = _notes(targets, frames)
+        recorded["notes"] = _notes(targets, frames, cfg)
         atomic_write_text(out_dir / _CONFIG_FILE, json.dumps(recorded, indent=2, allow_nan=False) + "\n")
     elif before > frames:
         _LOG.info("%s holds %d frames from an earlier run; %d were asked for, the others are kept",
