@@ -167,3 +167,43 @@ def test_without_mitsuba_the_cli_exits_2_saying_what_to_install(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "pip install 'kppaf[render]'" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()  # nothing written
+
+
+@pytest.mark.slow  # two 640 x 480 frames path-traced at the default 16 spp
+def test_bench_synth_reports_mitsubas_frame_next_to_the_ray_casters():
+    from kppaf_core.cli.bench import BENCHMARKS
+
+    table, mitsuba = BENCHMARKS["synth"](True)
+    assert table.name == "synth_table_frame_640x480"
+    assert mitsuba.name == "synth_mitsuba_frame_640x480_16spp" and mitsuba.unit == "ms"
+    assert mitsuba.baseline_name == "synth_table_frame_640x480"
+    assert mitsuba.ratio == pytest.approx(mitsuba.baseline_value / mitsuba.value)
+    assert mitsuba.value > mitsuba.baseline_value  # path tracing costs more than ray casting
+    assert "CPU-s a frame" in mitsuba.note
+
+
+@pytest.mark.slow  # one 640 x 480 frame by each engine
+def test_screenshot_of_one_scene_by_both_engines_next_to_a_real_frame():
+    """test-artifacts/synth_mitsuba_embree_real.png: the same table scene of the four YCB objects (the
+    training sets' settings) by Mitsuba (16 spp) and by the ray caster, and a real YCB-Video frame."""
+    from browser import ARTIFACTS
+
+    from kppaf_core.data import synth
+
+    sets = [REPO / "keypoint_sets" / "ycbv" / f"{n}.json"
+            for n in ("002_master_chef_can", "004_sugar_box", "009_gelatin_box", "010_potted_meat_can")]
+    ycb_mesh("002_master_chef_can")  # skips without ../shared/ycb_models
+    real = REPO.parent / "shared" / "ycbv_real_dev" / "data" / "0000" / "000001-color.png"
+    if not real.is_file():
+        pytest.skip(f"{real} is absent")
+    targets = synth._load_targets(sets)
+    pool = synth._distractor_pool()
+    embree = SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1, repeat_fraction=0.15)
+    mitsuba = dataclasses.replace(embree, engine="mitsuba")
+    frames = [synth._draw_frame(1, 0, cfg, targets, pool, [], synth._table_kit(cfg, targets, pool))
+              for cfg in (mitsuba, embree)]
+    assert [f.gt for f in frames[0:1]] == [frames[1].gt]  # the same scene
+    assert (frames[0].masks_visib == frames[1].masks_visib).all()
+    row = np.hstack([f.rgb[:, :, ::-1] for f in frames] + [cv2.imread(str(real))])
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(ARTIFACTS / "synth_mitsuba_embree_real.png"), row)
