@@ -1368,11 +1368,12 @@ def bench(*, quick: Annotated[bool, FlagCreatePairsOff] = False,
         return 0 if report["ddp"] is None or report["ddp"]["returncode"] == 0 else 1
 
     entries = b.run(list(only) or None, quick=quick)
-    print(f"{'benchmark':<28} {'value':>10} {'unit':<5} {'target':>8} {'baseline':>10}  ratio  baseline name")
+    width = max([28] + [len(e.name) for e in entries])
+    print(f"{'benchmark':<{width}} {'value':>10} {'unit':<5} {'target':>8} {'baseline':>10}  ratio  baseline name")
     for e in entries:
         target = "-" if e.target is None else f"{e.target:g}"
         mark = {True: " ok", False: " MISSED", None: ""}[e.meets_target()]
-        print(f"{e.name:<28} {e.value:>10.3f} {e.unit:<5} {target:>8} {e.baseline_value:>10.3f} "
+        print(f"{e.name:<{width}} {e.value:>10.3f} {e.unit:<5} {target:>8} {e.baseline_value:>10.3f} "
               f"{e.ratio:>6.1f}x {e.baseline_name}{mark}")
         if e.note:
             also = "" if e.min_ratio is None else f" (target also: at least {e.min_ratio:g}x the baseline's speed)"
