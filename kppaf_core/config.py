@@ -736,8 +736,8 @@ class SynthConfig:
     engine: Literal["embree", "mitsuba"] = "embree"
     """Who renders the colour image. embree: kppaf's ray caster (Lambert or Blinn-Phong, hard shadows, one
     light; fast). mitsuba: Mitsuba 3's path tracer (table scenes; principled materials, an environment and
-    1-3 area lights, indirect light; needs pip install 'kppaf[render]' and LLVM 16+, some 4 CPU-seconds a
-    640x480 frame at 16 spp). Masks, depth and ground truth are the ray caster's in both."""
+    1-3 area lights, indirect light; needs pip install 'kppaf[render]' and LLVM 16+; about 6 CPU-seconds a
+    640x480 frame at 16 spp, 10x the ray caster's). Masks, depth and ground truth are the ray caster's in both."""
     spp: int = _num(16, 1, None, integer=True)
     """engine mitsuba: samples per pixel (16-32 leave a grain close to a real sensor's noise)."""
     bounces: int = _num(3, 0, None, integer=True)

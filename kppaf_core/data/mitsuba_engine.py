@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import glob
 import os
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -34,6 +35,7 @@ __all__ = ["VARIANT", "Look", "Material", "AreaLight", "MitsubaRenderer", "mitsu
 
 VARIANT = "llvm_ad_rgb"
 _MAX_TEXTURE = 2048  # texels a side; a YCB object at 0.5 m spans some 300 pixels
+_MAX_PREPARED = 64  # models kept converted (targets and distractor meshes; planes are new each frame)
 _LLVM_MIN = 16
 _LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/lib",
              "/opt/homebrew/opt/llvm/lib", "/usr/local/opt/llvm/lib")
@@ -314,7 +316,9 @@ class MitsubaRenderer:
         self.spp, self.bounces = int(spp), int(bounces)
         fx, fy = self.K[0, 0], self.K[1, 1]
         self.scale = np.array([1.0, fy / fx, 1.0]) * 1e-3  # mm -> m, and the y stretch that makes fy
-        self._prepared: dict[int, tuple[Any, _Prepared]] = {}
+        # The last models converted, the objects' for the whole run (they come back every frame), a table's
+        # for its frame (each frame draws new ones, so the cache is bounded).
+        self._prepared: OrderedDict[int, tuple[Any, _Prepared]] = OrderedDict()
 
     # -- conversion ------------------------------------------------------------------------------------
 
@@ -322,6 +326,7 @@ class MitsubaRenderer:
         key = id(model)
         hit = self._prepared.get(key)
         if hit is not None and hit[0] is model:
+            self._prepared.move_to_end(key)
             return hit[1]
         mi = self.mi
         v, f = model.vertices_mm, model.faces
@@ -340,6 +345,8 @@ class MitsubaRenderer:
             f = np.arange(len(v)).reshape(-1, 3)
         prep = _Prepared(np.asarray(v, np.float64), np.asarray(f, np.uint32), normals, texcoords, colours, texture)
         self._prepared[key] = (model, prep)
+        while len(self._prepared) > _MAX_PREPARED:
+            self._prepared.popitem(last=False)
         return prep
 
     def _bsdf(self, prep: _Prepared, m: Material) -> tuple[Any, np.ndarray | None]:

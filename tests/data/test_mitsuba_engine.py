@@ -207,3 +207,14 @@ def test_screenshot_of_one_scene_by_both_engines_next_to_a_real_frame():
     row = np.hstack([f.rgb[:, :, ::-1] for f in frames] + [cv2.imread(str(real))])
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     assert cv2.imwrite(str(ARTIFACTS / "synth_mitsuba_embree_real.png"), row)
+
+
+def test_the_renderer_keeps_a_bounded_number_of_converted_models():
+    """Table scenes draw new table and floor models every frame: the renderer must not keep them all."""
+    r = me.MitsubaRenderer(K, HW, spp=1)
+    box, R, t = _demo_items()[0]
+    for _ in range(me._MAX_PREPARED + 10):
+        plane = render.RenderModel(np.array([[-500.0, -500, 0], [500, -500, 0], [0, 500, 0]]), np.array([[0, 1, 2]]))
+        r.trace([(box, R, t), (plane, np.eye(3), np.array([0.0, 0.0, 900.0]))])
+    assert len(r._prepared) == me._MAX_PREPARED
+    assert any(m is box for m, _ in r._prepared.values())  # the object used every frame stays
