@@ -223,8 +223,7 @@ def sample_look(rng: np.random.Generator, kinds: Sequence[str], R_cam_world: np.
             if own and u < 0.7:
                 materials.append(Material("model", rough, spec, metallic))
             elif u < 0.5 or (own and u < 0.85):
-                hsv_rgb = rng.uniform(0.05, 1.0, 3)
-                materials.append(Material("rgb", rough, spec, metallic, rgb=hsv_rgb))
+                materials.append(Material("rgb", rough, spec, metallic, rgb=rng.uniform(0.05, 1.0, 3)))
             else:
                 pattern = np.clip(procedural(rng, 64, 64), 0, 255).astype(np.uint8)
                 materials.append(Material("pattern", rough, spec, metallic, pattern=pattern,
