@@ -218,3 +218,44 @@ def test_the_renderer_keeps_a_bounded_number_of_converted_models():
         r.trace([(box, R, t), (plane, np.eye(3), np.array([0.0, 0.0, 900.0]))])
     assert len(r._prepared) == me._MAX_PREPARED
     assert any(m is box for m, _ in r._prepared.values())  # the object used every frame stays
+
+
+@pytest.mark.parametrize("kind", ["vertex", "face", "texture"])
+def test_a_meshs_own_colours_reach_mitsubas_image(kind, tmp_path):
+    """A PLY's vertex colours, face colours and an OBJ's texture (through its MTL) are the base colour of
+    the principled material: a red-and-blue cube looks red where red and blue where blue, as the ray caster
+    draws it."""
+    from kppaf_core.objects.mesh import load_mesh
+
+    cube = trimesh.creation.box(extents=(60.0, 60.0, 60.0))
+    red, blue = np.array([220, 30, 30, 255], np.uint8), np.array([30, 30, 220, 255], np.uint8)
+    if kind == "vertex":
+        cube.visual = trimesh.visual.ColorVisuals(cube, vertex_colors=np.where(cube.vertices[:, :1] < 0, red, blue))
+        path = tmp_path / "cube.ply"
+    elif kind == "face":
+        cube.visual = trimesh.visual.ColorVisuals(cube, face_colors=np.where(cube.triangles_center[:, :1] < 0, red, blue))
+        path = tmp_path / "cube.ply"
+    else:
+        from PIL import Image
+
+        tex = np.zeros((8, 16, 3), np.uint8)
+        tex[:, :8], tex[:, 8:] = red[:3], blue[:3]
+        uv = np.stack([(cube.vertices[:, 0] > 0) * 0.5 + 0.25, np.full(len(cube.vertices), 0.5)], axis=1)
+        cube.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(tex))
+        path = tmp_path / "cube.obj"
+    cube.export(path)
+    model = render.RenderModel.from_mesh(load_mesh(path, "mm").mesh)
+    assert model.colour_source == kind
+    R = Rotation.from_euler("y", 35, degrees=True).as_matrix()  # both x faces in view
+    look = me.Look(materials=[me.Material("model", 0.9, 0.0, 0.0)], env=np.ones((8, 16, 3), np.float32),
+                   env_up_cam=np.array([0.0, -1.0, 0.0]), env_azimuth=0.0, env_scale=1.0, lights=[],
+                   exposure_key=0.18)
+    img = me.MitsubaRenderer(K, HW, spp=16).render([(model, R, np.array([0.0, 0.0, 400.0]))], look)
+    ours = render.render([(model, R, np.array([0.0, 0.0, 400.0]))], K, HW)
+    on = ours.instance_ids == 0
+    ref = ours.rgb[on].astype(float)
+    mine = img[on]
+    is_red, is_blue = ref[:, 0] > ref[:, 2] + 40, ref[:, 2] > ref[:, 0] + 40
+    assert is_red.sum() > 30 and is_blue.sum() > 30
+    assert (mine[is_red, 0] > mine[is_red, 2]).mean() > 0.95
+    assert (mine[is_blue, 2] > mine[is_blue, 0]).mean() > 0.95
