@@ -259,3 +259,10 @@ def test_a_meshs_own_colours_reach_mitsubas_image(kind, tmp_path):
     assert is_red.sum() > 30 and is_blue.sum() > 30
     assert (mine[is_red, 0] > mine[is_red, 2]).mean() > 0.95
     assert (mine[is_blue, 2] > mine[is_blue, 0]).mean() > 0.95
+
+
+def test_llvm_library_versions_are_read_from_their_file_names():
+    assert [me._llvm_version(n) for n in ("/usr/lib/libLLVM-19.so", "libLLVM.so.19.1", "libLLVM-15.so.1",
+                                          "libLLVM.so", "libLLVM-17.dylib")] == [19, 19, 15, None, 17]
+    found = me.find_llvm()
+    assert found is None or me._llvm_version(found) >= 16  # LLVM 15 aborts on the first render
