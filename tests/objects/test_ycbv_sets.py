@@ -100,3 +100,17 @@ def test_the_shipped_model_trained_on_the_sets_in_the_repository():
         same = [f for f in files if f.object == ks.object and f.symmetries_discrete == ks.symmetries_discrete
                 and f.symmetries_continuous == ks.symmetries_continuous and f.keypoints == ks.keypoints]
         assert same, f"{MODEL}: its set of {ks.object.name} is none of keypoint_sets/ycbv/"
+
+
+def test_the_shipped_ycb_models_stay_small():
+    """All of keypoint_sets/ycbv/ at most 40 MB (issue 25), each model a loadable checkpoint of the four objects."""
+    import json
+
+    import torch
+
+    total = sum(p.stat().st_size for p in SETS.rglob("*") if p.is_file())
+    assert total <= 40 * 2**20, f"keypoint_sets/ycbv/ holds {total / 2**20:.1f} MiB"
+    for path in sorted(SETS.glob("*.pt")):
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        names = [json.loads(s)["object"]["name"] for s in ckpt["keypoint_sets"]]
+        assert names == list(NAMES), path
