@@ -151,7 +151,11 @@ def _until(cmd: list[str], prefix: str, then: str | None = None) -> tuple[float,
     finally:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
-        p.wait(60)
+        try:
+            p.wait(60)
+        except subprocess.TimeoutExpired:  # timed already; a first start in a fresh clone was seen to take longer to stop
+            p.kill()
+            p.wait(10)
 
 
 def bench_author_start(quick: bool = False) -> BenchEntry:
