@@ -106,6 +106,14 @@ def _cpu_ms_per_frame(draw: Callable[[int], object], frames: range) -> float:
     return float(np.median(times) * 1e3)
 
 
+def _table_config() -> "SynthConfig":  # noqa: F821
+    """The table-top settings both synth entries time (kppaf synth --render.scene table --render.shadows ...)."""
+    from kppaf_core.config import SynthConfig
+
+    return SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1,
+                       motion_blur_fraction=0.15, jpeg_fraction=0.5)
+
+
 def bench_synth_table(quick: bool = False) -> BenchEntry:
     """CPU milliseconds per 640 x 480 synthetic frame of the table-top scene (resting objects, table and
     floor, shadows, highlights, camera effects: ``kppaf synth --render.scene table --render.shadows ...``)
@@ -118,8 +126,7 @@ def bench_synth_table(quick: bool = False) -> BenchEntry:
     targets = synth._load_targets(sets)
     pool = synth._distractor_pool()
     lambert = SynthConfig()
-    table = SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1,
-                        motion_blur_fraction=0.15, jpeg_fraction=0.5)
+    table = _table_config()
     kit = synth._table_kit(table, targets, pool)
     frames = range(4 if quick else 16)
     value = _cpu_ms_per_frame(lambda i: synth._draw_frame(i, 0, table, targets, pool, [], kit), frames)
@@ -133,14 +140,12 @@ def bench_synth_mitsuba(quick: bool = False, spp: int | None = None) -> BenchEnt
     mitsuba``, the default ``render.spp`` and bounces) against the ray caster's table frame of the same scenes
     (the same settings otherwise) in the same run: ``ratio`` is how many times cheaper the ray caster's frame
     is, inverted (below 1). CPU time of the whole process, all of Dr.Jit's threads counted. The demo objects."""
-    from kppaf_core.config import SynthConfig
     from kppaf_core.data import synth
 
     sets = [_DEMO.parent / f"{n}.json" for n in ("box", "can", "bowl")]
     targets = synth._load_targets(sets)
     pool = synth._distractor_pool()
-    table = SynthConfig(scene="table", shadows=True, specular=(0.0, 0.5), white_balance=0.1,
-                        motion_blur_fraction=0.15, jpeg_fraction=0.5)
+    table = _table_config()
     mitsuba = dataclasses.replace(table, engine="mitsuba", **({} if spp is None else {"spp": spp}))
     kit_m = synth._table_kit(mitsuba, targets, pool)
     kit_e = synth._table_kit(table, targets, pool)
