@@ -293,6 +293,9 @@ class DecodeConfig:
     pose taken from its crop when they give a pose there."""
     zoom_max: float = _num(4.0, 1.0, 16.0)
     """The zoom-in pass magnifies at most this many times the first pass's scale."""
+    input_hw: tuple[int, ...] = _num((), 8, MAX_INPUT_SIDE, integer=True)
+    """The network's input (height, width) at inference, multiples of the stride; empty: the training input
+    (data.input_hw). Runs trained with data.native_crops set it to their frames' size."""
     keypoint_shift_px: tuple[float, ...] = _num((), -64.0, 64.0)
     """Per keypoint (every object's, in channel order), how far each decoded keypoint is moved away from its
     instance's centre, in network-input pixels, before PnP: the inward pull of a network's heatmaps on
@@ -306,6 +309,9 @@ class DecodeConfig:
             raise ValueError(f"decode.scales {self.scales!r}: give one or more scales in "
                              f"{field_range(DecodeConfig, 'scales').text()}")
         _check_fields(self, "decode")
+        if self.input_hw and (len(self.input_hw) != 2 or any(n % self.peaks.stride for n in self.input_hw)):
+            raise ValueError(f"decode.input_hw {list(self.input_hw)}: give (height, width), multiples of the "
+                             f"stride {self.peaks.stride}, or nothing for the training input")
 
 
 DECODE_KNOBS: dict[str, tuple[str, str]] = {
@@ -528,6 +534,11 @@ class DataConfig:
     every dataset once an epoch."""
     min_visib_fract: float = _num(0.0, 0.0, 1.0)
     """Instances less visible than this (scene_gt_info's visib_fract) get no labels."""
+    native_crops: bool = False
+    """Train on input_hw crops of each frame at its own resolution (scale_range's zoom about that, the crop
+    shifted anywhere over the frame) instead of the whole frame shrunk into input_hw: small objects get the
+    frame's pixels. The run then predicts on the whole frame at its own resolution (decode.input_hw is set
+    to the training frames' size, rounded up to the stride)."""
 
     def __post_init__(self) -> None:
         _check_fields(self, "data")

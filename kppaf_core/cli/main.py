@@ -22,6 +22,7 @@ from kppaf_core.cli.demo import DEMO_MIN_VISIB, DEMO_TEST_FRAMES, DEMO_TEST_SEED
 from kppaf_core.config import (
     DECODE_KNOBS,
     EVAL_BATCH_SIZE,
+    MAX_INPUT_SIDE,
     DataConfig,
     DecodeConfig,
     DecodeMode,
@@ -662,6 +663,9 @@ class DecodeOptions:
     zoom_px: Annotated[float | None, _optional(_STORED)] = None
     """A second, zoom-in pass: each instance re-predicted on a crop in which it spans this many network-input
     pixels (0: one pass only)."""
+    input_hw: Annotated[tuple[int, int] | None, _optional(_STORED)] = None
+    """The network's input height and width (multiples of 8), e.g. 480 640: a model trained on native-resolution
+    crops (--data.native-crops) runs on the whole frame; its own setting by default."""
 
     def apply(self, cfg: DecodeConfig) -> DecodeConfig:
         """``cfg`` with the options given replaced.
@@ -683,6 +687,12 @@ class DecodeOptions:
 
             field_range(DecodeConfig, "zoom_px").check(self.zoom_px, "--zoom-px")
             changes["zoom_px"] = float(self.zoom_px)
+        if self.input_hw is not None:
+            stride = cfg.peaks.stride
+            if len(self.input_hw) != 2 or any(n <= 0 or n % stride or n > MAX_INPUT_SIDE for n in self.input_hw):
+                raise ValueError(f"--input-hw {' '.join(map(str, self.input_hw))}: give the height and width, "
+                                 f"multiples of the stride {stride} up to {MAX_INPUT_SIDE}")
+            changes["input_hw"] = tuple(int(n) for n in self.input_hw)
         cfg = dataclasses.replace(cfg, **changes) if changes else cfg
         return with_knobs(cfg, **knobs)
 

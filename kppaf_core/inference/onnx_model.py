@@ -270,7 +270,8 @@ def export_onnx(checkpoint: Path | str, out: Path | str, *, exporter: Exporter =
     model = OpenPoseNet(c.config.model)
     ckpt.load_weights(model, c)
     net = _last_stage(model)
-    input_hw = tuple(c.config.data.input_hw)
+    # The input it predicts at: the decoder's (native-crop models: the whole frame), else the training input.
+    input_hw = tuple(c.config.decode.input_hw or c.config.data.input_hw)
     other_hw = (input_hw[0] + 3 * STRIDE, input_hw[1] + 5 * STRIDE)  # odd cell counts: a hard case
     example = _example_input(input_hw)
     opts = ort.SessionOptions()

@@ -272,7 +272,8 @@ class Predictor:
         self.source = source or "the network"
         self.backend = network if hasattr(network, "kind") else TorchNetwork(network, device=device)
         self.objects = list(objects)
-        self.input_hw = tuple(input_hw)
+        # The network's input: the decoder's own (a model trained on native crops), else the training input.
+        self.input_hw = tuple(decode_cfg.input_hw) if decode_cfg.input_hw else tuple(input_hw)
         self.decode_cfg = decode_cfg
         self.device = device
         self.keypoint_sets = tuple(keypoint_sets)
@@ -324,8 +325,9 @@ class Predictor:
         if decode_cfg.peaks.stride != info.stride:
             raise ValueError(f"{path}: decode.peaks.stride {decode_cfg.peaks.stride}, the network's stride is "
                              f"{info.stride}")
+        base_hw = tuple(decode_cfg.input_hw) if decode_cfg.input_hw else info.input_hw
         for scale in decode_cfg.scales:  # fail at load, not at the first image
-            hw = info.input_hw if scale == 1.0 else scaled_hw(info.input_hw, scale, info.stride)
+            hw = base_hw if scale == 1.0 else scaled_hw(base_hw, scale, info.stride)
             info.check_input_hw(hw, f"{path} (decode scale {scale:g})")
         return cls(net, objects, input_hw=info.input_hw, device=device, decode_cfg=decode_cfg,
                    keypoint_sets=info.keypoint_sets, source=str(path))

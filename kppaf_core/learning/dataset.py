@@ -75,18 +75,40 @@ def letterbox(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> np.ndarra
     return np.array([[s, 0, ox], [0, s, oy]], dtype=np.float64)
 
 
-def random_similarity(rng: np.random.Generator, input_hw: tuple[int, int], cfg: DataConfig) -> tuple[np.ndarray, float]:
-    """A random similarity about the input's centre and its rotation angle (radians, image-plane)."""
+def random_similarity(rng: np.random.Generator, input_hw: tuple[int, int], cfg: DataConfig, *,
+                      zoom: float = 1.0) -> tuple[np.ndarray, float]:
+    """A random similarity about the input's centre and its rotation angle (radians, image-plane).
+
+    ``zoom`` > 1 (native crops): the random scale is multiplied by it and the shift reaches every part of
+    the zoomed image, at least ``translate_frac`` of the input. The draws from ``rng`` are the same for
+    every ``zoom``."""
     hi, wi = input_hw
-    s = math.exp(rng.uniform(math.log(cfg.scale_range[0]), math.log(cfg.scale_range[1])))
+    s = zoom * math.exp(rng.uniform(math.log(cfg.scale_range[0]), math.log(cfg.scale_range[1])))
     a = math.radians(rng.uniform(-cfg.rotate_deg, cfg.rotate_deg))
-    tx, ty = rng.uniform(-cfg.translate_frac, cfg.translate_frac, size=2) * (wi, hi)
+    if zoom == 1.0:
+        tx, ty = rng.uniform(-cfg.translate_frac, cfg.translate_frac, size=2) * (wi, hi)
+    else:
+        reach = np.maximum(cfg.translate_frac, (s - 1) / 2) * np.array([wi, hi])
+        tx, ty = rng.uniform(-1.0, 1.0, size=2) * reach
     c, sn = math.cos(a) * s, math.sin(a) * s
     cx, cy = (wi - 1) / 2, (hi - 1) / 2
     # x' = s R (x - c) + c + t, with R rotating the image content by +a (x right, y down).
     M = np.array([[c, -sn], [sn, c]])
     off = np.array([cx, cy]) - M @ np.array([cx, cy]) + (tx, ty)
     return np.hstack([M, off[:, None]]), a
+
+
+def native_zoom(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> float:
+    """How much the letterbox of ``image_hw`` into ``input_hw`` must be magnified to show the image at its
+    own resolution (1 where the image fits the input)."""
+    h, w = image_hw
+    return max(1.0, h / input_hw[0], w / input_hw[1])  # the letterbox shrinks by min(hi / h, wi / w)
+
+
+def native_input_hw(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
+    """The network input that holds a whole ``image_hw`` frame at its own resolution: its size rounded up to
+    multiples of ``stride``."""
+    return tuple(int(math.ceil(n / stride)) * stride for n in image_hw)
 
 
 def colour_jitter(img: np.ndarray, rng: np.random.Generator, cfg: DataConfig) -> np.ndarray:
@@ -252,12 +274,16 @@ class PoseDataset:
         A = letterbox((h, w), (hi, wi))
         R_aug = None
         rng = np.random.default_rng([self.seed, self.epoch, index])
+        zoom = native_zoom((h, w), (hi, wi)) if self.data.native_crops else 1.0
         if self.train and self.data.augment:
-            S, angle = random_similarity(rng, (hi, wi), self.data)
+            S, angle = random_similarity(rng, (hi, wi), self.data, zoom=zoom)
             A = compose(S, A)
             # Image content rotated by +angle (x right, y down) = camera rotated about its z axis.
             c, s = math.cos(angle), math.sin(angle)
             R_aug = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        elif zoom != 1.0:  # not augmented: the centre crop at the frame's resolution
+            cx, cy = (wi - 1) / 2, (hi - 1) / 2
+            A = compose(np.array([[zoom, 0, cx - zoom * cx], [0, zoom, cy - zoom * cy]]), A)
         img = cv2.warpAffine(rgb, A, (wi, hi), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                              borderValue=(114, 114, 114))
         img = img.astype(np.float32) / 255.0

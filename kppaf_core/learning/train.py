@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import dataclasses
 import logging
 import math
 import os
@@ -517,6 +518,13 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     if len(frames) < tc.batch_size:
         raise ValueError(f"{cfg.dataset} split {cfg.train_split!r}: {len(frames)} frames show obj_ids "
                          f"{list(cfg.obj_ids)}, fewer than one batch of {tc.batch_size}")
+    if cfg.data.native_crops and not cfg.decode.input_hw:
+        # Trained on crops at the frames' own resolution: the run predicts on whole frames at it.
+        from kppaf_core.learning.dataset import native_input_hw
+
+        hw = native_input_hw(frames[0].load_rgb().shape[:2], cfg.labels.stride)
+        cfg = dataclasses.replace(cfg, decode=dataclasses.replace(cfg.decode, input_hw=hw))
+        log.info("data.native_crops: the run predicts on the whole frame, decode.input_hw %s", list(hw))
     train_set = PoseDataset(frames, objects, data=cfg.data, labels=cfg.labels, train=True, seed=tc.seed)
 
     torch.manual_seed(tc.seed)

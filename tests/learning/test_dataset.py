@@ -76,3 +76,69 @@ def test_effects_change_the_image_not_the_labels(tmp_path):
     np.testing.assert_array_equal(plain["heatmaps"], effects["heatmaps"])
     np.testing.assert_array_equal(plain["pafs"], effects["pafs"])
     assert np.abs(plain["image"] - effects["image"]).mean() > 0.01
+
+
+def _tiny_frames_and_spec(tmp_path):
+    from dataset_factory import write_tiny_bop
+
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.learning.dataset import ObjectSpec
+
+    tiny = write_tiny_bop(tmp_path / "bop")
+    frames = list(BopDataset(tiny.root).frames("test"))
+    xyz = np.array([[-20.0, -20, -20], [20, -20, -20], [20, 20, -20], [-20, 20, 20], [0, 0, 25], [10, -5, 5]])
+    return frames, ObjectSpec(obj_id=1, xyz_mm=xyz, edges=np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]]))
+
+
+def test_native_crops_show_the_frame_at_its_own_resolution_anywhere_in_it(tmp_path):
+    """--data.native-crops: a 30x40 input cut out of the 60x80 frame at its pixels (not the frame shrunk into
+    it), the cut shifted over the whole frame from epoch to epoch; without augmentation the centre cut."""
+    from kppaf_core.learning.dataset import PoseDataset, frame_keypoints, native_input_hw, native_zoom
+
+    frames, spec = _tiny_frames_and_spec(tmp_path)
+    assert native_zoom((60, 80), (30, 40)) == 2.0 and native_zoom((60, 80), (96, 128)) == 1.0
+    assert native_input_hw((60, 80), 8) == (64, 80) and native_input_hw((480, 640), 8) == (480, 640)
+    uv_frame, _, _ = frame_keypoints(frames[0], spec)
+    uv_frame = uv_frame.reshape(-1, 2)
+    still = dict(input_hw=(32, 40), scale_range=(1.0, 1.0), rotate_deg=0.0, brightness=0, contrast=0, saturation=0)
+    # 60x80 into 32x40: the letterbox shrinks by 0.5, so native is a zoom of 2 (to the frame's own pixels).
+    shrunk = PoseDataset(frames, [spec], data=DataConfig(**still, translate_frac=0.0), seed=1)
+    native = PoseDataset(frames, [spec], data=DataConfig(**still, native_crops=True), seed=1)
+    pair = lambda uv: np.linalg.norm(uv[0] - uv[1])  # noqa: E731
+    uv_shrunk = shrunk.sample(0)[1][0][0].reshape(-1, 2)
+    assert pair(uv_shrunk) == pytest.approx(0.5 * pair(uv_frame), rel=1e-6)
+    offsets = []
+    for epoch in range(40):
+        native.set_epoch(epoch)
+        img, per_class = native.sample(0)
+        assert img.shape == (3, 32, 40)
+        uv_in = per_class[0][0].reshape(-1, 2)
+        shift = uv_in - uv_frame  # scale 1, no rotation: the cut is a pure shift of the frame
+        np.testing.assert_allclose(shift, shift[:1].repeat(len(shift), 0), atol=1e-6)
+        offsets.append(-shift[0])  # where the cut's corner lies in the frame (pixel centres at integers)
+    offsets = np.array(offsets)
+    # The cut reaches both sides of the frame: its corner spans [0, 80 - 40] x [0, 60 - 32], and 2 frame
+    # pixels more in y, where the letterbox pads the 30-row frame to the input's 32 rows.
+    assert offsets[:, 0].min() < 5 and offsets[:, 0].max() > 35
+    assert offsets[:, 1].min() < 4 and offsets[:, 1].max() > 24
+    assert offsets[:, 0].min() > -1 and offsets[:, 0].max() < 41
+    assert offsets[:, 1].min() > -3 and offsets[:, 1].max() < 31
+    centre = PoseDataset(frames, [spec], data=DataConfig(input_hw=(32, 40), native_crops=True), train=False)
+    uv_centre = centre.sample(0)[1][0][0].reshape(-1, 2)
+    np.testing.assert_allclose(uv_centre - uv_frame, np.broadcast_to(uv_centre[0] - uv_frame[0], uv_frame.shape),
+                               atol=1e-6)
+    np.testing.assert_allclose(uv_frame[0] - uv_centre[0], (20, 14), atol=0.75)  # (80 - 40) / 2, (60 - 32) / 2
+
+
+def test_native_crops_draw_what_the_shrunk_frames_draw():
+    """The zoom changes the similarity, not the random stream: the samples' colours, effects and later draws
+    are those of the same seed without it."""
+    from kppaf_core.learning.dataset import random_similarity
+
+    cfg = DataConfig()
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    S1, angle1 = random_similarity(a, (240, 320), cfg)
+    S2, angle2 = random_similarity(b, (240, 320), cfg, zoom=2.0)
+    assert angle1 == angle2 and a.random() == b.random()
+    scale = lambda S: float(np.sqrt(abs(np.linalg.det(S[:, :2]))))  # noqa: E731
+    assert scale(S2) == pytest.approx(2 * scale(S1))

@@ -706,3 +706,43 @@ def test_frozen_layers_keep_their_weights_and_the_feature_cache_trains_as_the_fr
         train(run_config(dataset, max_steps=1, val_frames=0, freeze="pretrained"), sets, tmp_path / "p")
     with pytest.raises(ValueError, match="train.feature_cache 2: the cache holds frozen layers"):
         TrainConfig(feature_cache=2)
+
+
+def test_a_native_crop_run_predicts_on_the_whole_frame(tiny, tmp_path):
+    """--data.native-crops trains on input-sized cuts of the frames at their own resolution; the run stores the
+    frames' size as its inference input, which predict, slim and --input-hw then use (and a bad size is
+    refused, exit 2)."""
+    from kppaf_core.objects import keypoint_set as kps
+    from kppaf_core.inference.predict import Predictor
+    from kppaf_core.learning.train import train
+
+    dataset, ks_path = tiny
+    cfg = run_config(dataset, max_steps=1, val_frames=1)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, input_hw=(32, 40), native_crops=True))
+    train(cfg, [kps.load(ks_path)], tmp_path / "run")
+    c = ckpt.load(tmp_path / "run")
+    assert c.config.data.input_hw == (32, 40) and c.config.decode.input_hw == (64, 80)  # 60x80 frames, stride 8
+    rgb = np.zeros((60, 80, 3), np.uint8)
+    pred = Predictor.from_checkpoint(tmp_path / "run")
+    heatmaps, pafs, A, _ = pred.network(rgb)
+    assert pred.input_hw == (64, 80) and heatmaps.shape[1:] == (8, 10) and pafs.shape[1:] == (8, 10)
+    np.testing.assert_allclose(A[:, :2], np.eye(2))  # the frame at its own pixels
+    train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=2)), [kps.load(ks_path)],
+          tmp_path / "run", resume=True)  # the stored input does not make the resumed config another run's
+    assert ckpt.load(tmp_path / "run").step == 2
+    base = [sys.executable, "-m", "kppaf_core.cli"]
+    image = next((dataset / "test").glob("*/rgb/*.png"))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for hw, cells in ((None, (8, 10)), (("32", "40"), (4, 5))):
+        out = tmp_path / f"slim{cells[0]}.pt"
+        sl = subprocess.run([*base, "slim", str(tmp_path / "run"), "--out", str(out), *(("--input-hw", *hw) if hw else ())],
+                            capture_output=True, text=True, timeout=300, env=env)
+        assert sl.returncode == 0, sl.stderr
+        assert Predictor.from_checkpoint(out).network(rgb)[0].shape[1:] == cells
+        pr = subprocess.run([*base, "predict", str(image), "--checkpoint", str(out), "--K", "600", "600", "40", "30",
+                             "--out", str(tmp_path / "pred.json")], capture_output=True, text=True, env=env, timeout=300)
+        assert pr.returncode == 0, pr.stdout + pr.stderr
+    bad = subprocess.run([*base, "predict", str(image), "--checkpoint", str(tmp_path / "run"), "--K", "600", "600",
+                          "40", "30", "--input-hw", "30", "40", "--out", str(tmp_path / "bad.json")],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert bad.returncode == 2 and "--input-hw 30 40" in bad.stderr and not (tmp_path / "bad.json").exists()
