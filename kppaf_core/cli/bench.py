@@ -118,6 +118,7 @@ BENCHMARKS: dict[str, Callable[[bool], BenchEntry | list[BenchEntry]]] = {
     "train_frozen": _lazy("kppaf_core.cli.bench_train", "bench_train_frozen"),
     "predict": _lazy("kppaf_core.cli.bench_predict", "bench_predict"),
     "predict1": _lazy("kppaf_core.cli.bench_predict", "bench_predict_one_scale"),
+    "predict_native": _lazy("kppaf_core.cli.bench_predict", "bench_predict_native"),
     "scale": _lazy("kppaf_core.cli.bench_scale", "bench_scale"),
     "predict_all": _lazy("kppaf_core.cli.bench_predict", "bench_predict_all_cores"),
     "eval": _lazy("kppaf_core.cli.bench_eval", "bench_eval"),

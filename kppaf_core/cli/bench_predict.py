@@ -116,3 +116,45 @@ def bench_predict_all_cores(quick: bool = False) -> BenchEntry:
     the baseline is still torch on one thread."""
     with torch_threads(1):
         return _entry(quick, one_scale=True, threads=os.cpu_count() or 1)
+
+
+def bench_predict_native(quick: bool = False) -> BenchEntry:
+    """The whole prediction of one object per 640x480 image on the whole frame at its own resolution (network
+    input 480x640, one pass: what a model trained with --data.native-crops runs), ONNX Runtime on one thread;
+    baseline: today's single pass, the same ONNX model at the training input 240x320, the calls alternating
+    (target: at most 50 ms)."""
+    from kppaf_core.cli.bench_web import make_bench_dataset
+    from kppaf_core.cli.demo import demo_model_path
+    from kppaf_core.data.bop import BopDataset
+    from kppaf_core.inference.onnx_model import export_onnx
+    from kppaf_core.inference.predict import Predictor
+
+    repeats = 5 if quick else 21
+    with torch_threads(1), tempfile.TemporaryDirectory(prefix="kppaf-bench-native-") as tmp:
+        root = make_bench_dataset(Path(tmp) / "box640", 1)
+        ds = BopDataset(root)
+        frame = next(f for split in ds.splits() for f in ds.frames(split))
+        image = root / frame.split / f"{frame.scene_id:06d}" / "rgb" / f"{frame.im_id:06d}.png"
+        onnx_file, info = export_onnx(demo_model_path("box"), Path(tmp) / "box.onnx")
+        if not info.dynamic_hw:
+            raise AssertionError(f"{onnx_file}: exported for {info.input_hw} only; the native benchmark needs any size")
+        one = dataclasses.replace(info.decode, scales=(1.0,))
+        arms = {"native": Predictor.from_onnx(onnx_file, threads=1,
+                                              decode_cfg=dataclasses.replace(one, input_hw=(480, 640))),
+                "single": Predictor.from_onnx(onnx_file, threads=1, decode_cfg=one)}
+        for pred in arms.values():  # warm-up
+            _one_call(pred, image, frame.K)
+        totals: dict[str, list[float]] = {name: [] for name in arms}
+        stages: dict[str, list[dict[str, float]]] = {name: [] for name in arms}
+        for _ in range(repeats):
+            for name, pred in arms.items():
+                total, timings, _ = _one_call(pred, image, frame.K)
+                totals[name].append(total)
+                stages[name].append(timings)
+    value, base = float(np.median(totals["native"])), float(np.median(totals["single"]))
+    st = {name: _stages(t) for name, t in stages.items()}
+    label = {"native": "480x640", "single": "240x320"}
+    note = ("demo box model, ONNX Runtime (1 thread), one pass; stages (ms), "
+            + "; ".join(f"{label[n]}: " + ", ".join(f"{s} {st[n][s]:.1f}" for s in STAGES) for n in st))
+    return BenchEntry("predict_640x480_onnx_1t_native_in480x640", value, "ms", 50.0, "predict_onnx_1t_in240x320",
+                      base, base / value, note=note)

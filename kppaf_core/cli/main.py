@@ -665,7 +665,7 @@ class DecodeOptions:
     pixels (0: one pass only)."""
     input_hw: Annotated[tuple[int, int] | None, _optional(_STORED)] = None
     """The network's input height and width (multiples of 8), e.g. 480 640: a model trained on native-resolution
-    crops (--data.native-crops) runs on the whole frame; its own setting by default."""
+    crops (--data.native-crops) runs on the whole frame."""
 
     def apply(self, cfg: DecodeConfig) -> DecodeConfig:
         """``cfg`` with the options given replaced.

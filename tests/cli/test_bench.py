@@ -91,6 +91,19 @@ def test_the_predict_benchmark_times_onnx_runtime_against_torch_on_one_thread():
         assert f"{stage} " in entry.note
 
 
+def test_the_native_predict_benchmark_times_the_whole_frame_against_todays_single_pass():
+    from kppaf_core.cli.bench import BENCHMARKS
+    from kppaf_core.cli.bench_predict import bench_predict_native
+
+    assert "predict_native" in BENCHMARKS
+    entry = bench_predict_native(quick=True)
+    assert entry.name == "predict_640x480_onnx_1t_native_in480x640" and entry.unit == "ms" and entry.target == 50.0
+    assert entry.baseline_name == "predict_onnx_1t_in240x320"
+    assert entry.ratio == pytest.approx(entry.baseline_value / entry.value)
+    assert entry.value > 0 and entry.baseline_value > 0
+    assert "480x640: read" in entry.note and "240x320: read" in entry.note
+
+
 @pytest.mark.slow  # about 15 s, as the one-thread entry
 def test_the_all_cores_predict_benchmark_keeps_the_one_thread_torch_baseline():
     import os
