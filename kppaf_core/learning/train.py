@@ -263,12 +263,18 @@ def all_training_frames(ds, cfg: RunConfig) -> tuple[Sequence, list[int]]:
     return ConcatFrames(parts), [len(p) for p in parts]
 
 
+# Data fields added after feature caches were first written: at their defaults they stay out of the key, so
+# that the caches of runs without them stay valid.
+_LATER_DATA_FIELDS = {"native_crops": False}
+
+
 def _cache_key(train_set: PoseDataset, copies: int, shape: tuple, trunk_digest: str) -> str:
     """What a feature cache depends on: the frames (their images), the augmentation (seed and data config),
     the label rule for occluded keypoints, the input size, the copies and the frozen weights."""
     frames = [str(train_set.frames[i].rgb_path) for i in range(len(train_set))]
     doc = {"frames": frames, "seed": train_set.seed, "copies": copies, "shape": list(shape),
-           "data": {k: v for k, v in to_dict(train_set.data).items() if k != "mix"},
+           "data": {k: v for k, v in to_dict(train_set.data).items()
+                    if k != "mix" and not (k in _LATER_DATA_FIELDS and v == _LATER_DATA_FIELDS[k])},
            "labels": {k: v for k, v in to_dict(train_set.labels).items() if k in ("stride", "occluded",
                                                                                  "occlusion_tol_mm")},
            "objects": [[o.obj_id, o.xyz_mm.tolist()] for o in train_set.objects], "trunk": trunk_digest}

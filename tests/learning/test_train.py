@@ -746,3 +746,31 @@ def test_a_native_crop_run_predicts_on_the_whole_frame(tiny, tmp_path):
                           "40", "30", "--input-hw", "30", "40", "--out", str(tmp_path / "bad.json")],
                          capture_output=True, text=True, env=env, timeout=300)
     assert bad.returncode == 2 and "--input-hw 30 40" in bad.stderr and not (tmp_path / "bad.json").exists()
+
+
+def test_feature_caches_written_before_native_crops_existed_stay_valid():
+    """A data field added later enters the cache key only when set: the caches of runs made before it (whose
+    key had no such field) still load; a native-crop run's frames are other frames, so its key differs."""
+    import hashlib
+    from types import SimpleNamespace
+
+    from kppaf_core.config import LabelConfig
+    from kppaf_core.learning.train import _cache_key
+
+    objects = [SimpleNamespace(obj_id=1, xyz_mm=np.zeros((2, 3)))]
+    frames = [SimpleNamespace(rgb_path=Path(f"/d/{i:06d}.png")) for i in range(3)]
+
+    class TrainSet(SimpleNamespace):  # what the key reads of a PoseDataset
+        def __len__(self):
+            return len(self.frames)
+
+    def key(data):
+        ts = TrainSet(frames=frames, seed=0, data=data, labels=LabelConfig(), objects=objects)
+        return _cache_key(ts, 4, (40, 30, 40), "w")
+
+    old = {k: v for k, v in to_dict(DataConfig()).items() if k not in ("mix", "native_crops")}
+    doc = {"frames": [str(f.rgb_path) for f in frames], "seed": 0, "copies": 4, "shape": [40, 30, 40], "data": old,
+           "labels": {k: v for k, v in to_dict(LabelConfig()).items() if k in ("stride", "occluded", "occlusion_tol_mm")},
+           "objects": [[1, [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]]], "trunk": "w"}
+    assert key(DataConfig()) == hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+    assert key(DataConfig(native_crops=True)) != key(DataConfig())
