@@ -45,7 +45,8 @@ def _settings_ms_per_image(quick: bool) -> dict[str, dict[str, float]]:
     """ms per training image of each training setting on one thread, data included: the default (the whole
     network trained, each sample loaded, augmented and labelled), ``freeze backbone`` (the same data, the
     backbone run without gradients) and ``freeze backbone`` on a feature cache (labels drawn from cached
-    keypoints, the stages trained on cached features). Frames: the demo box rendered at 640x480."""
+    keypoints, the stages trained on cached features); and on a cache of Lite2's frozen ImageNet layers
+    (``freeze pretrained``: the extra convs and the stages trained). Frames: the demo box rendered at 640x480."""
     import tempfile
 
     import torch
@@ -91,17 +92,20 @@ def _settings_ms_per_image(quick: bool) -> dict[str, dict[str, float]]:
             return split.rest(f)
 
         parts = [data.sample(i) for i in range(batch)]
-        with torch.no_grad():
-            feats = split.trunk(torch.from_numpy(np.stack([img for img, _ in parts])))
 
-        def cached():
-            labels = [data.render(pc) for _, pc in parts]
-            h, p = split.rest(feats.half().float())
-            loss = stage_loss(h, p, torch.from_numpy(np.stack([a for a, _ in labels])),
-                              torch.from_numpy(np.stack([b for _, b in labels])), fg_weight=10.0)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+        def cached(split, opt):
+            with torch.no_grad():
+                feats = split.trunk(torch.from_numpy(np.stack([img for img, _ in parts])))
+
+            def one_step():
+                labels = [data.render(pc) for _, pc in parts]
+                h, p = split.rest(feats.half().float())
+                loss = stage_loss(h, p, torch.from_numpy(np.stack([a for a, _ in labels])),
+                                  torch.from_numpy(np.stack([b for _, b in labels])), fg_weight=10.0)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+            return one_step
 
         data_ms = _median_ms(lambda: [labelled(i) for i in range(batch)], "cpu", steps) / batch
         items = [labelled(i) for i in range(batch)]
@@ -110,7 +114,14 @@ def _settings_ms_per_image(quick: bool) -> dict[str, dict[str, float]]:
             m.eval()
         out["frozen"] = {"network": _median_ms(lambda: step(items, frozen_forward), "cpu", steps) / batch,
                          "data": data_ms}
-        out["cached"] = {"network": _median_ms(cached, "cpu", steps) / batch, "data": 0.0}
+        out["cached"] = {"network": _median_ms(cached(split, opt), "cpu", steps) / batch, "data": 0.0}
+        lite2 = OpenPoseNet(ModelConfig.lite0(backbone="efficientnet-lite2", pretrained=False)).train()
+        split2 = frozen_split(lite2, "pretrained")
+        for m in split2.frozen:
+            m.eval()
+        opt2 = torch.optim.AdamW(lite2.parameters(), lr=1e-5)
+        out["cached_lite2_pretrained"] = {"network": _median_ms(cached(split2, opt2), "cpu", steps) / batch,
+                                          "data": 0.0}
     return out
 
 

@@ -560,7 +560,7 @@ def test_pretrained_lite0_trains_and_evaluates_from_the_command_line(tiny, tmp_p
     2 steps and is scored by kppaf eval; its checkpoint rebuilds without the weights package being read."""
     import torch
 
-    from kppaf_core.learning.model import EfficientNetLite0, OpenPoseNet, load_lite0_weights
+    from kppaf_core.learning.model import EfficientNetLite, OpenPoseNet, load_lite_weights
 
     dataset, ks_path = tiny
     result = kppaf_train(dataset, ks_path, tmp_path / "run", "--model.backbone", "efficientnet-lite0",
@@ -570,8 +570,8 @@ def test_pretrained_lite0_trains_and_evaluates_from_the_command_line(tiny, tmp_p
     assert c.step == 2 and c.config.model.backbone == "efficientnet-lite0" and c.config.model.pretrained
     net = OpenPoseNet(c.config.model)
     net.load_state_dict(c.state["model"])
-    imagenet = EfficientNetLite0()
-    load_lite0_weights(imagenet)
+    imagenet = EfficientNetLite()
+    load_lite_weights(imagenet)
     # At a learning rate of 1e-9 the first conv is still ImageNet's: the run started from the shipped file.
     assert torch.allclose(net.backbone.stem.conv.weight, imagenet.stem.conv.weight, atol=1e-6)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -702,7 +702,7 @@ def test_frozen_layers_keep_their_weights_and_the_feature_cache_trains_as_the_fr
     big = run_config(dataset, max_steps=1, val_frames=0, freeze="backbone", feature_cache=64, feature_cache_mb=1)
     with pytest.raises(ValueError, match=r"train.feature_cache 64: .* more than train.feature_cache_mb 1"):
         train(big, sets, tmp_path / "big")
-    with pytest.raises(ValueError, match="only the efficientnet-lite0 backbone"):
+    with pytest.raises(ValueError, match="only the efficientnet-lite backbones"):
         train(run_config(dataset, max_steps=1, val_frames=0, freeze="pretrained"), sets, tmp_path / "p")
     with pytest.raises(ValueError, match="train.feature_cache 2: the cache holds frozen layers"):
         TrainConfig(feature_cache=2)
