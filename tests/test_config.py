@@ -165,3 +165,12 @@ def test_the_module_imports_neither_numpy_nor_torch():
             "assert not heavy, heavy\n")
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
+
+
+def test_backbone_choices_name_the_lite_variants():
+    from kppaf_core.config import ModelConfig
+
+    assert ModelConfig.lite0(backbone="efficientnet-lite2").backbone == "efficientnet-lite2"
+    assert ModelConfig.lite0().stages == ModelConfig.lite0(backbone="efficientnet-lite1").stages == 3
+    with pytest.raises(ValueError, match=r"model.backbone 'efficientnet-lite3': should be one of .*'efficientnet-lite2'"):
+        ModelConfig(backbone="efficientnet-lite3")
