@@ -9,9 +9,9 @@ sees the same samples as an uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-import dataclasses
 import logging
 import math
 import os
