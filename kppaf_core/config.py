@@ -575,6 +575,9 @@ class TrainConfig:
     """Validation frames scored (AuC) after each epoch; 0 turns validation off."""
     checkpoint_every: int = _num(100, 1, None, integer=True)
     """Also write the checkpoint every this many steps (and always at the end of each epoch)."""
+    snapshot_every: int | None = _num(None, 1, None, integer=True)
+    """Also keep the checkpoint of every this many steps, as RUN/snapshots/step_NNNNNN.pt: to choose the step
+    on validation frames, or to average the last ones (kppaf slim S1 S2 ...). None: only the latest."""
     max_train_frames: int | None = _num(None, 1, None, integer=True)
     """Use at most this many training frames (a quick look at a large dataset)."""
     fg_weight: float = _num(1.0, 0.0, None, lo_open=True)

@@ -452,7 +452,8 @@ def train(
         keypoints: Keypoint-set JSON per object, in the order of --obj-id.
         obj_id: Object id per keypoint set (BOP obj_id; YCB-Video: the 1-based class index).
         device: cpu, cuda or cuda:N.
-        resume: Continue the run in --out at the step it reached (its saved config is used).
+        resume: Continue the run in --out at the step it reached (its saved config is used; of the other
+            options only --extend-to, --device and --train.snapshot-every apply).
         extend_to: With --resume: train on to this many steps in all (the schedule is stretched to it).
         train_split: Split to train on.
         val_split: Split scored (AuC) after each epoch; empty to skip; skipped with a note when left at test
@@ -481,6 +482,9 @@ def train(
                 raise ValueError(f"--extend-to {extend_to}: the run is already at step {c.step}")
             cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=extend_to))
             print(f"extending the run to {extend_to} steps")
+        if optim.snapshot_every is not None and optim.snapshot_every != cfg.train.snapshot_every:
+            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, snapshot_every=optim.snapshot_every))
+            print(f"keeping a snapshot every {optim.snapshot_every} steps")
     elif extend_to is not None:
         raise ValueError("--extend-to continues a finished run: give it with --resume")
     else:

@@ -24,7 +24,7 @@ import numpy as np
 
 from kppaf_core.learning import checkpoint as ckpt
 from kppaf_core.objects import keypoint_set as kps
-from kppaf_core.atomic import atomic_write_text
+from kppaf_core.atomic import atomic_open, atomic_write_text
 from kppaf_core.config import RunConfig, to_dict
 from kppaf_core.learning.dataset import ObjectSpec, PoseDataset
 
@@ -79,6 +79,11 @@ class EpochSampler:
 
     def __len__(self) -> int:
         return (self.batches_per_epoch() - self.start_batch) * (self.batch_size // self.world_size)
+
+
+def snapshot_path(run_dir: Path | str, step: int) -> Path:
+    """Where ``--train.snapshot-every`` keeps the checkpoint of ``step``: ``RUN/snapshots/step_NNNNNN.pt``."""
+    return Path(run_dir) / "snapshots" / f"step_{step:06d}.pt"
 
 
 def mix_counts(sizes: Sequence[int], weights: Sequence[float]) -> np.ndarray:
@@ -339,8 +344,6 @@ class FeatureCache:
         return True
 
     def _save(self, path: Path, key: str) -> None:
-        from kppaf_core.atomic import atomic_open
-
         counts = np.array([[[len(uv) for uv, _, _ in pc] for pc in copy] for copy in self.keypoints])  # (A, N, C)
         flat = [x for copy in self.keypoints for pc in copy for x in pc]
         k = flat[0][0].shape[1] if flat else 0
@@ -566,7 +569,8 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
     if resume:
         c = ckpt.load(path, map_location="cpu")
         saved, asked = to_dict(c.config), to_dict(cfg)
-        saved["train"].pop("max_steps"), asked["train"].pop("max_steps")  # a run may be extended
+        for k in ("max_steps", "snapshot_every"):  # a run may be extended, and keep snapshots from now on
+            saved["train"].pop(k), asked["train"].pop(k)
         if saved != asked:
             raise ValueError(f"{path}: --resume with another config than the run's; use a new --out")
         ckpt.load_weights(model, c)
@@ -595,6 +599,11 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
             ckpt.save(path, config=cfg, keypoint_sets=sets, step=step, epoch=epoch, metrics=metrics_now,
                       state={"model": model.state_dict(), "optimizer": opt.state_dict(),
                              "scheduler": sched.state_dict(), "epoch_start_step": epoch_start})
+            if tc.snapshot_every and step % tc.snapshot_every == 0:
+                snapshot = snapshot_path(out_dir, step)
+                snapshot.parent.mkdir(exist_ok=True)
+                with atomic_open(snapshot, "wb") as f:
+                    f.write(path.read_bytes())
 
     bar = None
     if progress and di.is_main:
@@ -679,7 +688,8 @@ def _train(cfg, sets, out_dir, device, resume, progress, di, open_dataset, OpenP
                 with open(log_file, "a") as f:
                     f.write(json.dumps({"step": step, "epoch": epoch, "loss": loss_value,
                                         "lr": sched.get_last_lr()[0]}, allow_nan=False) + "\n")
-            if step % tc.checkpoint_every == 0 and step < total_steps:
+            if (step % tc.checkpoint_every == 0 or (tc.snapshot_every and step % tc.snapshot_every == 0)) \
+                    and step < total_steps:
                 save(metrics)
             if step >= total_steps:
                 break

@@ -90,34 +90,38 @@ def test_twenty_steps_lower_the_loss_and_checkpoint_round_trips(tiny, tmp_path):
 
 def test_killed_run_resumes_to_the_same_weights(tiny, tmp_path):
     dataset, ks_path = tiny
-    common = ("--train.max-steps", "12", "--train.epochs", "100", "--train.checkpoint-every", "2",
+    steps = 40
+    common = ("--train.max-steps", str(steps), "--train.epochs", "100", "--train.checkpoint-every", "2",
               "--train.val-frames", "0")
     straight = kppaf_train(dataset, ks_path, tmp_path / "straight", *common)
     assert straight.returncode == 0, straight.stdout + straight.stderr
     proc = kppaf_train(dataset, ks_path, tmp_path / "killed", *common, popen=True)
     ckpt_file = tmp_path / "killed" / ckpt.CHECKPOINT_NAME
+    log_file = tmp_path / "killed" / "log.jsonl"
     deadline = time.time() + 300
+    # Step 5 logged: the checkpoint of step 4 was written before it (a cheap look, so that the kill lands
+    # well before the run's end however busy the machine).
     while time.time() < deadline and proc.poll() is None:
-        if ckpt_file.exists() and ckpt.load(ckpt_file).step >= 4:
+        if log_file.exists() and log_file.read_text().count("\n") >= 5:
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     if proc.poll() is not None:
         pytest.fail("the run ended before it could be killed:\n" + proc.stdout.read())
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = ckpt.load(ckpt_file).step
-    assert 4 <= killed_at < 12
+    assert 4 <= killed_at < steps
     resumed = kppaf_train(dataset, ks_path, tmp_path / "killed", "--resume")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert f"at step {killed_at}" in resumed.stdout
     a = json.loads((tmp_path / "straight" / "rank0.json").read_text())
     b = json.loads((tmp_path / "killed" / "rank0.json").read_text())
-    assert a["step"] == b["step"] == 12
+    assert a["step"] == b["step"] == steps
     assert a["weights_sha256"] == b["weights_sha256"]
     # The log holds each step once, as the straight run's does (the killed process had logged steps after
     # its last checkpoint, which the resumed run trains again).
-    steps = [json.loads(line)["step"] for line in (tmp_path / "killed" / "log.jsonl").read_text().splitlines()]
-    assert steps == list(range(1, 13))
+    logged = [json.loads(line)["step"] for line in log_file.read_text().splitlines()]
+    assert logged == list(range(1, steps + 1))
 
 
 def test_a_resumed_run_drops_the_log_lines_after_its_checkpoint(tmp_path):
@@ -340,6 +344,46 @@ def test_a_run_resumed_on_a_grown_dataset_keeps_whole_epochs(tiny, tmp_path):
     assert epochs == sorted(epochs)  # epochs only go forward
     resumed = [per_epoch[e] for e in sorted(per_epoch) if e > 4 // old]
     assert max(per_epoch.values()) <= new and resumed[:-1] == [new] * (len(resumed) - 1)
+
+
+def same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch_equal(a[k], b[k]) for k in a)
+
+
+def test_snapshots_keep_the_checkpoint_of_every_nth_step_and_are_switched_on_at_a_resume(tiny, tmp_path):
+    """--train.snapshot-every N: RUN/snapshots/step_NNNNNN.pt holds the run as it was at each multiple of N
+    (the step a model is chosen at, or one of the last ones averaged); --resume can turn it on."""
+    from kppaf_core.learning.train import snapshot_path
+
+    dataset, ks_path = tiny
+    run = tmp_path / "run"
+    first = kppaf_train(dataset, ks_path, run, "--train.max-steps", "4", "--train.val-frames", "0",
+                        "--train.checkpoint-every", "100", "--train.snapshot-every", "2")
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == ["step_000002.pt", "step_000004.pt"]
+    two, four = ckpt.load(snapshot_path(run, 2)), ckpt.load(snapshot_path(run, 4))
+    assert (two.step, four.step) == (2, 4)
+    final = ckpt.load(run)
+    assert final.step == 4 and same_weights(four.state["model"], final.state["model"])
+    assert not same_weights(two.state["model"], four.state["model"])
+    # A snapshot is a whole checkpoint: the run resumed from it reaches the same weights at step 4.
+    again = tmp_path / "again"
+    again.mkdir()
+    (again / "checkpoint.pt").write_bytes(snapshot_path(run, 2).read_bytes())
+    resumed = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(again), "--resume"],
+                             capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert same_weights(ckpt.load(again).state["model"], final.state["model"])
+    # Off by default; a resumed run turns it on for the steps it trains.
+    plain = tmp_path / "plain"
+    assert kppaf_train(dataset, ks_path, plain, "--train.max-steps", "2", "--train.val-frames", "0").returncode == 0
+    assert not (plain / "snapshots").exists()
+    more = subprocess.run([sys.executable, "-m", "kppaf_core.cli", "train", "--out", str(plain), "--resume",
+                           "--extend-to", "6", "--train.snapshot-every", "3"], capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert more.returncode == 0, more.stdout + more.stderr
+    assert sorted(p.name for p in (plain / "snapshots").iterdir()) == ["step_000003.pt", "step_000006.pt"]
+    assert ckpt.load(plain).config.train.snapshot_every == 3
 
 
 def test_slim_averages_several_runs_of_one_network(tiny, tmp_path):
