@@ -33,6 +33,7 @@ from kppaf_core.config import (
     TrainConfig,
     knob_range,
     knob_values,
+    to_dict,
     with_knobs,
 )
 
@@ -476,6 +477,13 @@ def train(
         c = ckpt.load(out)
         cfg, sets = c.config, list(c.keypoint_sets)
         start_step = c.step
+        given = {"model": (model, ModelConfig.lite0()), "data": (data, DataConfig()), "labels": (labels, LabelConfig()),
+                 "train": (optim, TrainConfig()), "decode": (decode, DecodeConfig())}
+        clashes = resume_clashes(cfg, given)
+        if clashes:
+            raise ValueError(f"{c.path}: --resume continues the run with its saved config, and these options "
+                             f"differ from it: {'; '.join(clashes)}. Leave them out, or start a new run in "
+                             "another --out (--init RUN to start from its weights)")
         print(f"resuming {c.path} at step {c.step} ({_epoch_of(c)}) with its saved config")
         if extend_to is not None:
             if extend_to <= c.step:
@@ -552,6 +560,33 @@ def train(
     if metrics.get("val") and end.step == (start_step if resume else 0):
         print("validation AuC (stored): " + ", ".join(f"{k} {v:.1f}" for k, v in metrics["val"].items()))
     return 0
+
+
+def resume_clashes(saved: RunConfig, given: dict[str, tuple[Any, Any]]) -> list[str]:
+    """The options given with ``--resume`` that the run's saved config does not hold: for each group
+    (``"train": (given, default)``), every field moved off its default to another value than the saved one,
+    as ``--train.lr 0.01 (the run's: 0.001)``. ``--train.max-steps`` points to ``--extend-to``;
+    ``--train.snapshot-every`` may change (it changes no weight)."""
+    def flat(d: dict, prefix: str) -> dict[str, Any]:
+        out = {}
+        for k, v in d.items():
+            name = f"{prefix}.{k.replace('_', '-')}"
+            out.update(flat(v, name) if isinstance(v, dict) else {name: v})
+        return out
+
+    def shown(v: Any) -> str:
+        return " ".join(map(str, v)) if isinstance(v, list) else str(v)
+
+    clashes = []
+    for group, (value, default) in given.items():
+        now, base = flat(to_dict(value), f"--{group}"), flat(to_dict(default), f"--{group}")
+        run = flat(to_dict(getattr(saved, group)), f"--{group}")
+        for name, v in now.items():
+            if name == "--train.snapshot-every" or v == base[name] or v == run.get(name):
+                continue
+            hint = "; --extend-to STEPS trains a run on" if name == "--train.max-steps" else ""
+            clashes.append(f"{name} {shown(v)} (the run's: {shown(run.get(name))}{hint})")
+    return clashes
 
 
 def _check_strides(model_cfg: ModelConfig, labels: LabelConfig, decode: DecodeConfig) -> None:

@@ -307,6 +307,19 @@ def test_a_finished_run_can_be_extended(tiny, tmp_path):
     assert c.step == 4 and c.config.train.max_steps == 4
     bad = kppaf_train(dataset, ks_path, tmp_path / "other", "--extend-to", "4")
     assert bad.returncode == 2 and "--resume" in bad.stderr
+    # The run's own options again are fine (the command that started it, plus --resume); another value is
+    # refused, naming the option and the run's value, and the run is left as it was.
+    again = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "4", "--train.val-frames", "0",
+                        "--resume")
+    assert again.returncode == 0, again.stdout + again.stderr
+    for extra, says in ((("--train.lr", "0.5"), "--train.lr 0.5 (the run's: 0.002)"),
+                        (("--data.input-hw", "64", "96"), "--data.input-hw 64 96 (the run's: 96 128)"),
+                        (("--train.max-steps", "9"), "--extend-to STEPS")):
+        clash = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "4", "--train.val-frames", "0",
+                            *extra, "--resume")
+        assert clash.returncode == 2 and says in clash.stderr, clash.stderr
+        assert "Traceback" not in clash.stderr
+    assert ckpt.load(tmp_path / "run").step == 4
 
 
 def test_a_run_resumed_on_a_grown_dataset_keeps_whole_epochs(tiny, tmp_path):
