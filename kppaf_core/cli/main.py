@@ -453,8 +453,8 @@ def train(
         keypoints: Keypoint-set JSON per object, in the order of --obj-id.
         obj_id: Object id per keypoint set (BOP obj_id; YCB-Video: the 1-based class index).
         device: cpu, cuda or cuda:N.
-        resume: Continue the run in --out at the step it reached (its saved config is used; of the other
-            options only --extend-to, --device and --train.snapshot-every apply).
+        resume: Continue the run in --out at the step it reached, with its saved config: --extend-to,
+            --device and --train.snapshot-every may change, any other option given must match the run's.
         extend_to: With --resume: train on to this many steps in all (the schedule is stretched to it).
         train_split: Split to train on.
         val_split: Split scored (AuC) after each epoch; empty to skip; skipped with a note when left at test
