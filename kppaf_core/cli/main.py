@@ -480,6 +480,13 @@ def train(
         given = {"model": (model, ModelConfig.lite0()), "data": (data, DataConfig()), "labels": (labels, LabelConfig()),
                  "train": (optim, TrainConfig()), "decode": (decode, DecodeConfig())}
         clashes = resume_clashes(cfg, given)
+        run_roots = [cfg.dataset, *(s.dataset for s in cfg.extra_datasets)]
+        if dataset and [Path(d).resolve() for d in dataset] != [Path(r).resolve() for r in run_roots]:
+            clashes.append(f"--dataset {' '.join(map(str, dataset))} (the run's: {' '.join(run_roots)})")
+        if obj_id and tuple(obj_id) != tuple(cfg.obj_ids):
+            clashes.append(f"--obj-id {' '.join(map(str, obj_id))} (the run's: {' '.join(map(str, cfg.obj_ids))})")
+        if keypoints and [kps.load(f) for f in keypoints] != sets:
+            clashes.append(f"--keypoints {' '.join(map(str, keypoints))} (not the run's keypoint sets)")
         if clashes:
             raise ValueError(f"{c.path}: --resume continues the run with its saved config, and these options "
                              f"differ from it: {'; '.join(clashes)}. Leave them out, or start a new run in "
