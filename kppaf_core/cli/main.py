@@ -487,6 +487,11 @@ def train(
             clashes.append(f"--obj-id {' '.join(map(str, obj_id))} (the run's: {' '.join(map(str, cfg.obj_ids))})")
         if keypoints and [kps.load(f) for f in keypoints] != sets:
             clashes.append(f"--keypoints {' '.join(map(str, keypoints))} (not the run's keypoint sets)")
+        run_splits = [cfg.train_split, *(s.split for s in cfg.extra_datasets)]
+        if (split and list(split) != run_splits) or train_split not in ("train", cfg.train_split):
+            clashes.append(f"--split {' '.join(split or (train_split,))} (the run's: {' '.join(run_splits)})")
+        if init is not None and (cfg.init is None or ckpt.resolve(init).resolve() != Path(cfg.init).resolve()):
+            clashes.append(f"--init {init} (the run's: {cfg.init or 'none'})")
         if clashes:
             raise ValueError(f"{c.path}: --resume continues the run with its saved config, and these options "
                              f"differ from it: {'; '.join(clashes)}. Leave them out, or start a new run in "

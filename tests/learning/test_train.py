@@ -315,7 +315,8 @@ def test_a_finished_run_can_be_extended(tiny, tmp_path):
     for extra, says in ((("--train.lr", "0.5"), "--train.lr 0.5 (the run's: 0.002)"),
                         (("--data.input-hw", "64", "96"), "--data.input-hw 64 96 (the run's: 96 128)"),
                         (("--train.max-steps", "9"), "--extend-to STEPS"),
-                        (("--dataset", str(tmp_path)), f"--dataset {tmp_path} (the run's: {dataset})")):
+                        (("--dataset", str(tmp_path)), f"--dataset {tmp_path} (the run's: {dataset})"),
+                        (("--split", "test"), "--split test (the run's: train)")):
         clash = kppaf_train(dataset, ks_path, tmp_path / "run", "--train.max-steps", "4", "--train.val-frames", "0",
                             *extra, "--resume")
         assert clash.returncode == 2 and says in clash.stderr, clash.stderr
