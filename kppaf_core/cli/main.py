@@ -479,19 +479,8 @@ def train(
         start_step = c.step
         given = {"model": (model, ModelConfig.lite0()), "data": (data, DataConfig()), "labels": (labels, LabelConfig()),
                  "train": (optim, TrainConfig()), "decode": (decode, DecodeConfig())}
-        clashes = resume_clashes(cfg, given)
-        run_roots = [cfg.dataset, *(s.dataset for s in cfg.extra_datasets)]
-        if dataset and [Path(d).resolve() for d in dataset] != [Path(r).resolve() for r in run_roots]:
-            clashes.append(f"--dataset {' '.join(map(str, dataset))} (the run's: {' '.join(run_roots)})")
-        if obj_id and tuple(obj_id) != tuple(cfg.obj_ids):
-            clashes.append(f"--obj-id {' '.join(map(str, obj_id))} (the run's: {' '.join(map(str, cfg.obj_ids))})")
-        if keypoints and [kps.load(f) for f in keypoints] != sets:
-            clashes.append(f"--keypoints {' '.join(map(str, keypoints))} (not the run's keypoint sets)")
-        run_splits = [cfg.train_split, *(s.split for s in cfg.extra_datasets)]
-        if (split and list(split) != run_splits) or train_split not in ("train", cfg.train_split):
-            clashes.append(f"--split {' '.join(split or (train_split,))} (the run's: {' '.join(run_splits)})")
-        if init is not None and (cfg.init is None or ckpt.resolve(init).resolve() != Path(cfg.init).resolve()):
-            clashes.append(f"--init {init} (the run's: {cfg.init or 'none'})")
+        clashes = resume_clashes(cfg, sets, given, dataset=dataset, obj_id=obj_id, keypoints=keypoints, split=split,
+                                 train_split=train_split, init=init)
         if clashes:
             raise ValueError(f"{c.path}: --resume continues the run with its saved config, and these options "
                              f"differ from it: {'; '.join(clashes)}. Leave them out, or start a new run in "
@@ -574,11 +563,16 @@ def train(
     return 0
 
 
-def resume_clashes(saved: RunConfig, given: dict[str, tuple[Any, Any]]) -> list[str]:
-    """The options given with ``--resume`` that the run's saved config does not hold: for each group
-    (``"train": (given, default)``), every field moved off its default to another value than the saved one,
-    as ``--train.lr 0.01 (the run's: 0.001)``. ``--train.max-steps`` points to ``--extend-to``;
+def resume_clashes(saved: RunConfig, sets: Sequence, given: dict[str, tuple[Any, Any]], *,
+                   dataset: Sequence[Path] = (), obj_id: Sequence[int] = (), keypoints: Sequence[Path] = (),
+                   split: Sequence[str] = (), train_split: str = "train", init: Path | None = None) -> list[str]:
+    """The options given with ``--resume`` that the run's saved config (and keypoint ``sets``) does not hold,
+    each as ``--train.lr 0.01 (the run's: 0.001)``. ``given``: per option group, ``(value, default)``; a field
+    left at its default counts as not given. ``--train.max-steps`` points to ``--extend-to``;
     ``--train.snapshot-every`` may change (it changes no weight)."""
+    from kppaf_core.learning import checkpoint as ckpt
+    from kppaf_core.objects import keypoint_set as kps
+
     def flat(d: dict, prefix: str) -> dict[str, Any]:
         out = {}
         for k, v in d.items():
@@ -587,7 +581,7 @@ def resume_clashes(saved: RunConfig, given: dict[str, tuple[Any, Any]]) -> list[
         return out
 
     def shown(v: Any) -> str:
-        return " ".join(map(str, v)) if isinstance(v, list) else str(v)
+        return " ".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)
 
     clashes = []
     for group, (value, default) in given.items():
@@ -598,6 +592,18 @@ def resume_clashes(saved: RunConfig, given: dict[str, tuple[Any, Any]]) -> list[
                 continue
             hint = "; --extend-to STEPS trains a run on" if name == "--train.max-steps" else ""
             clashes.append(f"{name} {shown(v)} (the run's: {shown(run.get(name))}{hint})")
+    roots = [saved.dataset, *(s.dataset for s in saved.extra_datasets)]
+    if dataset and [Path(d).resolve() for d in dataset] != [Path(r).resolve() for r in roots]:
+        clashes.append(f"--dataset {shown(dataset)} (the run's: {shown(roots)})")
+    if obj_id and tuple(obj_id) != tuple(saved.obj_ids):
+        clashes.append(f"--obj-id {shown(obj_id)} (the run's: {shown(saved.obj_ids)})")
+    if keypoints and [kps.load(f) for f in keypoints] != list(sets):
+        clashes.append(f"--keypoints {shown(keypoints)} (not the run's keypoint sets)")
+    splits = [saved.train_split, *(s.split for s in saved.extra_datasets)]
+    if (split and list(split) != splits) or train_split not in ("train", saved.train_split):
+        clashes.append(f"--split {shown(split or (train_split,))} (the run's: {shown(splits)})")
+    if init is not None and (saved.init is None or ckpt.resolve(init).resolve() != Path(saved.init).resolve()):
+        clashes.append(f"--init {init} (the run's: {saved.init or 'none'})")
     return clashes
 
 
