@@ -299,7 +299,7 @@ class DecodeConfig:
     keypoint_shift_px: tuple[float, ...] = _num((), -64.0, 64.0)
     """Per keypoint (every object's, in channel order), how far each decoded keypoint is moved away from its
     instance's centre, in network-input pixels, before PnP: the inward pull of a network's heatmaps on
-    keypoints at the object's outline, measured on synthetic validation frames (kppaf slim --calibrate).
+    keypoints at the object's outline, measured on synthetic frames (kppaf slim --calibrate-depth DATASET).
     Empty: keypoints as the heatmaps put them."""
 
     def __post_init__(self) -> None:
@@ -703,6 +703,10 @@ class SynthConfig:
     """Fraction of distractors placed between the camera and a target, partly hiding it."""
     textured_distractor_fraction: float = _num(0.5, 0.0, 1.0)
     """Fraction of distractors with a procedural pattern instead of a flat colour."""
+    target_texture_distractor_fraction: float = _num(0.0, 0.0, 1.0)
+    """Fraction of distractors (engine embree) that wear a random cut of a target's own texture map instead:
+    hard negatives, the targets' colours and print on shapes that are not the targets, so that a network
+    learns the object's shape as well as its label. 0 draws the same frames as before this option."""
     backgrounds_dir: str | None = None
     """Folder of background images (randomly cropped and resized); None: procedural textures only."""
     procedural_background_fraction: float = _num(0.0, 0.0, 1.0)
@@ -774,6 +778,10 @@ class SynthConfig:
             raise ValueError(f"render.image_hw {self.image_hw!r}: should be (height, width)")
         _check_choice(self, "render", "scene", ("floating", "table"))
         _check_choice(self, "render", "engine", ("embree", "mitsuba"))
+        if self.engine == "mitsuba" and self.target_texture_distractor_fraction > 0:
+            raise ValueError("render.target_texture_distractor_fraction "
+                             f"{self.target_texture_distractor_fraction}: works with render.engine embree only "
+                             "(Mitsuba shows the distractor meshes with their own textures); set it to 0")
         if isinstance(self.distractor_meshes, str) or not all(
                 isinstance(m, str) for m in self.distractor_meshes):
             raise ValueError(f"render.distractor_meshes {self.distractor_meshes!r}: should be a list of file paths")

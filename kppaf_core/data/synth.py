@@ -549,19 +549,68 @@ def _bbox_obj(cfg: SynthConfig, tgt: _Target, R: np.ndarray, t: np.ndarray, mask
     return [x0, y0, x1 - x0 + 1, y1 - y0 + 1]
 
 
+_TEXTURE_SIDE = 1024  # target texture maps are cut for distractors at this size at most
+
+
+@functools.lru_cache(maxsize=8)
+def _target_textures(targets: tuple[_Target, ...]) -> tuple[np.ndarray, ...]:
+    """The targets' texture maps, (S, S, 3) uint8 at most _TEXTURE_SIDE a side; targets without one are left out."""
+    import cv2
+
+    out = []
+    for t in targets:
+        image = getattr(getattr(t.mesh.visual, "material", None), "image", None)
+        if image is None:
+            continue
+        pixels = np.asarray(image.convert("RGB"))
+        scale = _TEXTURE_SIDE / max(pixels.shape[:2])
+        if scale < 1:
+            pixels = cv2.resize(pixels, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        out.append(np.ascontiguousarray(pixels))
+    return tuple(out)
+
+
+def _texture_cut(rng: np.random.Generator, textures: Sequence[np.ndarray], h: int, w: int) -> np.ndarray:
+    """(h, w, 3) float32 in [0, 255]: a random square cut of a random texture map (0.15-0.5 of its side, not
+    mostly the atlas's black space where a few draws avoid it), turned by a multiple of 90 degrees, resized to
+    (h, w)."""
+    import cv2
+
+    tex = textures[int(rng.integers(len(textures)))]
+    side = max(8, int(rng.uniform(0.15, 0.5) * min(tex.shape[:2])))
+    for _ in range(4):  # texture atlases have unused black space: draw again where the cut is mostly that
+        y0 = int(rng.integers(tex.shape[0] - side + 1))
+        x0 = int(rng.integers(tex.shape[1] - side + 1))
+        cut = tex[y0:y0 + side, x0:x0 + side]
+        if (cut.max(axis=2) < 8).mean() < 0.5:
+            break
+    cut = np.rot90(cut, int(rng.integers(4)))
+    return cv2.resize(np.ascontiguousarray(cut), (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
 def _colour_distractors(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndarray, ids: np.ndarray,
-                        first: int, n: int) -> np.ndarray:
-    """Distractors are rendered white: multiply their pixels by a colour or a pattern."""
+                        first: int, n: int, textures: Sequence[np.ndarray] = ()) -> np.ndarray:
+    """Distractors are rendered white: multiply their pixels by a colour, a pattern or (a fraction
+    target_texture_distractor_fraction, where ``textures`` has the targets' texture maps) a cut of a target's
+    texture."""
     if n == 0:
         return rgb
     out = rgb.astype(np.float32)
     for j in range(first, first + n):
         colour = _random_colour(rng)
         textured = rng.random() < cfg.textured_distractor_fraction
+        # Drawn only when on, so that 0 draws the frames drawn before the option existed.
+        hard = bool(textures) and cfg.target_texture_distractor_fraction > 0 and \
+            rng.random() < cfg.target_texture_distractor_fraction
         sel = ids == j
         if not sel.any():
             continue
-        if textured:
+        if hard:
+            x0, y0, bw, bh = mask_bbox(sel)
+            pattern = _texture_cut(rng, textures, bh, bw)
+            ys, xs = np.nonzero(sel)
+            out[ys, xs] *= pattern[ys - y0, xs - x0] / 255
+        elif textured:
             x0, y0, bw, bh = mask_bbox(sel)
             pattern = _procedural(rng, bh, bw)  # (bh, bw, 3)
             ys, xs = np.nonzero(sel)
@@ -782,7 +831,9 @@ def _finish_frame(rng: np.random.Generator, cfg: SynthConfig, i: int, targets: S
 
     masks, masks_visib, px_all, px_vis, fract = vis.masks, vis.masks_visib, vis.px_all, vis.px_vis, vis.fract
     n_t = len(placed)
-    rgb = _colour_distractors(rng, cfg, np.asarray(result.rgb), np.asarray(result.instance_ids), n_t, n_dis)
+    textures = _target_textures(tuple(targets)) if cfg.target_texture_distractor_fraction > 0 else ()
+    rgb = _colour_distractors(rng, cfg, np.asarray(result.rgb), np.asarray(result.instance_ids), n_t, n_dis,
+                              textures)
     rgb = rgb.astype(np.float32)
     if rng.random() < cfg.blur_fraction:
         rgb = cv2.GaussianBlur(rgb, (0, 0), float(rng.uniform(0.4, 1.0)))

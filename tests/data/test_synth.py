@@ -403,3 +403,63 @@ def test_shadows_and_highlights_apply_to_floating_scenes_too(tmp_path: Path) -> 
     shiny = _light(np.random.default_rng(0), dataclasses.replace(CFG, specular=(0.5, 0.9)))
     assert 0.5 <= shiny.specular <= 0.9 and 4.0 <= shiny.shininess <= 200.0
     assert _light(np.random.default_rng(0), CFG).specular == 0.0
+
+
+def test_hard_negative_distractors_wear_cuts_of_the_targets_textures() -> None:
+    from kppaf_core.data.synth import _colour_distractors
+
+    rgb = np.full((40, 60, 3), 200.0, np.float32)  # rendered white, shaded to 200
+    ids = np.full((40, 60), -1)
+    ids[:, :20], ids[:, 20:40], ids[:, 40:] = 0, 1, 2  # a target (0), then two distractors
+    # A texture atlas: half unused black space, half pure red print.
+    atlas = np.zeros((64, 64, 3), np.uint8)
+    atlas[:, 32:] = (255, 0, 0)
+    cfg = dataclasses.replace(CFG, target_texture_distractor_fraction=1.0)
+    red = []
+    for seed in range(30):
+        out = _colour_distractors(np.random.default_rng(seed), cfg, rgb, ids, 1, 2, (atlas,))
+        assert np.array_equal(out[:, :20], rgb[:, :20])  # the target is left as rendered
+        dis = out[:, 20:]
+        assert np.all(dis[..., 1:] == 0)  # the print's colours, never a procedural pattern or a random colour
+        red.append((dis[..., 0] > 0).mean())
+    # Cuts that are mostly black space are drawn again: a cut at random would be half red on average.
+    assert np.mean(red) > 0.65
+    # Off (the default), or with no textures: the frames drawn before the option, the random stream included.
+    for textures in ((), (atlas,)):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        before = _colour_distractors(a, CFG, rgb, ids, 1, 2)
+        off = _colour_distractors(b, CFG, rgb, ids, 1, 2, textures)
+        assert np.array_equal(before, off) and a.random() == b.random()
+    with pytest.raises(ValueError, match="target_texture_distractor_fraction.*embree"):
+        SynthConfig(engine="mitsuba", target_texture_distractor_fraction=0.5)
+    with pytest.raises(ValueError, match="target_texture_distractor_fraction"):
+        SynthConfig(target_texture_distractor_fraction=1.5)
+
+
+def test_hard_negatives_in_a_dataset_of_a_textured_target(tmp_path: Path) -> None:
+    from conftest import ycb_mesh
+    from kppaf_core.objects.fps import fps_keypoint_set
+
+    mesh_path = ycb_mesh("009_gelatin_box")
+    ks_path = tmp_path / "gelatin.json"
+    kps.save(fps_keypoint_set(load_mesh(mesh_path), 8, obj_id=8, mesh_file=str(mesh_path), num_samples=2000),
+             ks_path)
+    base = SynthConfig(distractors_per_frame=(3, 3), occluder_fraction=0.0, textured_distractor_fraction=0.0,
+                       noise_std=(0.0, 0.0), blur_fraction=0.0).scaled(HW)
+    hard = dataclasses.replace(base, target_texture_distractor_fraction=1.0)
+    synthesize([ks_path], tmp_path / "plain", frames=2, cfg=base)
+    synthesize([ks_path], tmp_path / "hard", frames=2, cfg=hard)
+    recorded = json.loads((tmp_path / "hard" / "synth_config.json").read_text())
+    assert recorded["config"]["target_texture_distractor_fraction"] == 1.0
+    changed = 0
+    for p, h in zip(_frames(tmp_path / "plain"), _frames(tmp_path / "hard")):
+        a, b = p.load_rgb().astype(int), h.load_rgb().astype(int)
+        target = np.zeros(a.shape[:2], bool)
+        for inst in p.instances:
+            target |= p.load_mask_visib(inst.gt_id)
+        # The same scene: the target's pixels are the same; the distractors' are not.
+        assert np.abs(a[target] - b[target]).max() <= 1
+        changed += int((np.abs(a - b).max(axis=2) > 8).sum())
+    assert changed > 100
+    with pytest.raises(SynthError, match="target_texture_distractor_fraction"):
+        synthesize([ks_path], tmp_path / "hard", frames=3, cfg=base)  # resuming with another fraction
