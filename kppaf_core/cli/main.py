@@ -1308,6 +1308,9 @@ def slim(
     out: Path,
     dataset: Annotated[Path | None, _optional("the last RUN's training set")] = None,
     bn_frames: int = 256,
+    calibrate_depth: Annotated[Path | None, _optional("no calibration: keypoints as the heatmaps put them")] = None,
+    calibrate_split: Annotated[tuple[str, ...], _shown("the dataset's own: test for BOP datasets")] = (),
+    calibrate_frames: Annotated[int | None, _optional("every frame of the split")] = None,
     decode: Annotated[DecodeOptions, arg(name="")] = DecodeOptions(),
 ) -> int:
     """Write a checkpoint with the weights only (no optimiser state): smaller, for shipping a trained model.
@@ -1316,11 +1319,20 @@ def slim(
     inspect then use them. With several RUNs of one network, their weights are averaged (a model soup) and
     the batch-norm statistics computed again on training frames; config, objects and step are the last RUN's.
 
+    With --calibrate-depth, the model is run on that dataset's frames and, per object, the outward shift of
+    its decoded keypoints that makes its median depth ratio (estimated / true distance) 1 is stored with it
+    (decode.keypoint_shift_px): the network's heatmaps pull keypoints on an object's outline inwards, which
+    puts objects too far (docs/experiments/depth-bias.md). Calibrate on synthetic frames the model was not
+    trained on and that no result is reported on.
+
     Args:
         checkpoint: Run folder or checkpoint file; several to average them.
         out: The slim checkpoint to write.
         dataset: With several RUNs: the training set for the batch-norm statistics.
         bn_frames: With several RUNs: training frames for the batch-norm statistics.
+        calibrate_depth: Dataset (with ground truth) to calibrate the keypoint shifts on.
+        calibrate_split: The split(s) of --calibrate-depth to use.
+        calibrate_frames: Use at most this many frames of it.
         decode: Decoder options to store in place of the run's own.
     """
     from kppaf_core.learning import checkpoint as ckpt
@@ -1329,16 +1341,74 @@ def slim(
         raise ValueError("give a RUN (run folder or checkpoint file)")
     if bn_frames < 1:
         raise ValueError(f"--bn-frames {bn_frames}: expected at least 1")
+    if calibrate_depth is None and (calibrate_split or calibrate_frames is not None):
+        raise ValueError("--calibrate-split and --calibrate-frames need --calibrate-depth DATASET")
+    if calibrate_frames is not None and calibrate_frames < 1:
+        raise ValueError(f"--calibrate-frames {calibrate_frames}: expected at least 1")
     stored = decode.apply(ckpt.load(checkpoint[-1]).config.decode)
     weights = None
+    frames = _calibration_frames(calibrate_depth, calibrate_split, calibrate_frames) if calibrate_depth else None
     if len(checkpoint) > 1:
         from kppaf_core.learning.train import average_checkpoints
 
         weights = average_checkpoints(checkpoint, dataset=dataset, bn_frames=bn_frames)
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = ckpt.slim(checkpoint[-1], out, decode=stored, weights=weights)
+    if frames is None:
+        path = ckpt.slim(checkpoint[-1], out, decode=stored, weights=weights)
+    else:
+        import dataclasses
+        import tempfile
+
+        # The calibration needs the final weights: a slim model in a temporary file first, then `out`.
+        with tempfile.TemporaryDirectory(dir=out.parent, prefix=".kppaf-slim-") as tmp:
+            first = ckpt.slim(checkpoint[-1], Path(tmp) / "model.pt", decode=stored, weights=weights)
+            shifts = _calibrate_shifts(first, frames, calibrate_depth)
+            path = ckpt.slim(first, out, decode=dataclasses.replace(stored, keypoint_shift_px=shifts))
     print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB, step {ckpt.load(path).step})")
     return 0
+
+
+def _calibration_frames(root: Path, splits: tuple[str, ...], max_frames: int | None) -> list:
+    from kppaf_core.data.layout import open_dataset
+
+    ds = open_dataset(root)
+    frames = [f for split in splits or (ds.default_split,) for f in ds.frames(split)][:max_frames]
+    if not frames:
+        raise ValueError(f"--calibrate-depth {root}: split {' '.join(splits or (ds.default_split,))} has no frames")
+    return frames
+
+
+_MIN_CALIBRATION_INSTANCES = 20
+
+
+def _calibrate_shifts(model: Path, frames: list, root: Path) -> tuple[float, ...]:
+    """The keypoint shifts ``bias.calibrate_shifts`` finds for ``model`` on ``frames``, with a line per object.
+
+    Raises:
+        ValueError: an object is posed on fewer than _MIN_CALIBRATION_INSTANCES of its instances there.
+    """
+    from kppaf_core.evaluation.bias import calibrate_shifts
+    from kppaf_core.inference.predict import Predictor
+
+    predictor = Predictor.load(model)
+    shifts, report = calibrate_shifts(predictor, frames)
+    names = {o.obj_id: ks.object.name for ks, o in zip(predictor.keypoint_sets, predictor.objects)}
+    if not any(r["shown"] for r in report.values()):
+        raise ValueError(f"--calibrate-depth {root}: its {len(frames)} frames show none of the model's objects "
+                         f"(obj_ids {sorted(names)})")
+    for oid, r in report.items():
+        n = r["instances"][r["grid_px"].index(0)]
+        if r["shown"] == 0:
+            print(f"obj_id {oid} ({names[oid]}): not in the calibration frames; its keypoints are not moved")
+            continue
+        if n < _MIN_CALIBRATION_INSTANCES:
+            raise ValueError(f"--calibrate-depth {root}: obj_id {oid} ({names[oid]}) is posed on {n} of its "
+                             f"{r['shown']} instances in {len(frames)} frames, too few for a median (at least "
+                             f"{_MIN_CALIBRATION_INSTANCES}); give more frames")
+        before = r["median_depth_ratio"][r["grid_px"].index(0)]
+        print(f"obj_id {oid} ({names[oid]}): median depth ratio {before:.3f} over {n} instances; keypoints "
+              f"moved {r['shift_px']:+.2f} input px outwards")
+    return tuple(float(x) for x in shifts)
 
 
 def export_model(

@@ -138,8 +138,9 @@ def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1,
     grid values whose medians bracket 1 the shift is interpolated linearly (the nearest grid value otherwise).
 
     Returns:
-        ``(sum K,)`` the shifts (each object's repeated over its keypoints) and, per obj_id, the grid's median
-        depth ratios, the number of instances and the shift chosen.
+        ``(sum K,)`` the shifts (each object's repeated over its keypoints; 0 for an object posed on none of
+        these frames) and, per obj_id, the grid's median depth ratios, the number of instances posed at each
+        grid value, the number shown (at least ``min_visib`` visible) and the shift chosen.
     """
     import dataclasses
 
@@ -151,6 +152,7 @@ def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1,
     n_kp = sum(o.num_keypoints for o in objects)
     base = dataclasses.replace(predictor.decode_cfg, zoom_px=0.0)
     ratios = {o.obj_id: [[] for _ in grid_px] for o in objects}
+    shown = {o.obj_id: 0 for o in objects}
     frames = list(frames)
     for b in range(0, len(frames), batch_size):
         batch = frames[b : b + batch_size]
@@ -164,6 +166,8 @@ def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1,
                         c, _ = project(spec.xyz_mm.mean(0, keepdims=True), inst.R_cam_obj, inst.t_cam_obj_mm, frame.K)
                         size = float(np.linalg.norm(uv_true[n] - c, axis=1).mean())
                         truth.setdefault(spec.obj_id, []).append((uv_true[n], inst.t_cam_obj_mm, size))
+            for oid, gts in truth.items():
+                shown[oid] += len(gts)
             if not truth:
                 continue
             for g, shift in enumerate(grid_px):
@@ -189,5 +193,6 @@ def calibrate_shifts(predictor, frames, *, grid_px: tuple[float, ...] = (-2, -1,
                     break
         shifts[hs] = chosen
         report[spec.obj_id] = {"grid_px": list(grid_px), "median_depth_ratio": med,
-                               "instances": [len(r) for r in ratios[spec.obj_id]], "shift_px": chosen}
+                               "instances": [len(r) for r in ratios[spec.obj_id]], "shown": shown[spec.obj_id],
+                               "shift_px": chosen}
     return shifts, report

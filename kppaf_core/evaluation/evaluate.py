@@ -363,7 +363,11 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
     in a background thread while this one is predicted and scored."""
     if not (isinstance(batch_size, int) and batch_size >= 1):
         raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
-    obj_ids = [o.obj_id for o in predictor.objects]
+    # A model of more objects than the dataset has (e.g. calibrated on frames of one of them) is scored on
+    # the dataset's own: an object it has no model of, and that no frame shows, has nothing to score.
+    listed = set(dataset.obj_ids())
+    obj_ids = [o.obj_id for o in predictor.objects
+               if o.obj_id in listed or any(i.obj_id == o.obj_id for f in frames for i in f.instances)]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
                            specs={o.obj_id: o for o in predictor.objects})
 

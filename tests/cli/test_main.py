@@ -750,3 +750,45 @@ def test_quality_names_the_sugar_box_dead_edges_and_the_remedies(tmp_path):
         assert result.returncode == 2, result
         assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
         assert str(args[-1]) in result.stderr
+
+
+YCB_MODELS = REPO.parent / "shared" / "ycb_models"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not YCB_MODELS.is_dir(), reason=f"{YCB_MODELS} is absent")
+def test_slim_calibrates_the_depth_of_a_model_on_synthetic_frames(tmp_path):
+    """kppaf slim MODEL --calibrate-depth DATASET: per object, the outward keypoint shift that makes the median
+    depth ratio 1 on those frames is stored with the model, and eval there then puts the objects at the right
+    depth; an object the frames do not show keeps its keypoints, and too few frames are refused."""
+    from kppaf_core.config import SynthConfig
+    from kppaf_core.data.synth import synthesize
+    from kppaf_core.learning import checkpoint as ckpt
+
+    sets = REPO / "keypoint_sets" / "ycbv"
+    frames = tmp_path / "frames"  # the gelatin box (most biased), at the real camera's range
+    synthesize([sets / "009_gelatin_box.json"], frames, frames=40, seed=3,
+               cfg=SynthConfig(test_fraction=0.0, scene="table", camera_distance_mm=(900.0, 1100.0)))
+    out = tmp_path / "calibrated.pt"
+    result = kppaf("slim", YCBV_MODEL, "--out", out, "--calibrate-depth", frames, "--calibrate-split", "train")
+    assert result.returncode == 0, result.stderr
+    assert "obj_id 1 (002_master_chef_can): not in the calibration frames" in result.stdout
+    shifts = np.array(ckpt.load(out).config.decode.keypoint_shift_px).reshape(4, 8)  # obj_ids 1, 3, 8, 9
+    assert np.all(shifts[[0, 1, 3]] == 0) and np.all(shifts[2] == shifts[2, 0]) and shifts[2, 0] > 0
+
+    def depth_ratios(model: Path) -> dict:
+        r = kppaf("eval", "--dataset", frames, "--split", "train", "--checkpoint", model, "--no-vsd",
+                  "--out", tmp_path / model.stem)
+        assert r.returncode == 0, r.stderr
+        diag = json.loads((tmp_path / model.stem / "results.json").read_text())["diagnostics"]
+        return {k: diag[k]["median_depth_ratio"] for k in ("8",)}
+
+    before, after = depth_ratios(YCBV_MODEL), depth_ratios(out)
+    for k in before:
+        assert before[k] > 1.02 and abs(after[k] - 1) < abs(before[k] - 1) and abs(after[k] - 1) < 0.03, k
+
+    few = kppaf("slim", YCBV_MODEL, "--out", tmp_path / "few.pt", "--calibrate-depth", frames,
+                "--calibrate-split", "train", "--calibrate-frames", "4")
+    assert few.returncode == 2 and "too few for a median" in few.stderr and not (tmp_path / "few.pt").exists()
+    alone = kppaf("slim", YCBV_MODEL, "--out", tmp_path / "x.pt", "--calibrate-frames", "4")
+    assert alone.returncode == 2 and "need --calibrate-depth" in alone.stderr
