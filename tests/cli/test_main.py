@@ -761,16 +761,20 @@ def test_slim_calibrates_the_depth_of_a_model_on_synthetic_frames(tmp_path):
     """kppaf slim MODEL --calibrate-depth DATASET: per object, the outward keypoint shift that makes the median
     depth ratio 1 on those frames is stored with the model, and eval there then puts the objects at the right
     depth; an object the frames do not show keeps its keypoints, and too few frames are refused."""
+    import dataclasses
+
     from kppaf_core.config import SynthConfig
     from kppaf_core.data.synth import synthesize
     from kppaf_core.learning import checkpoint as ckpt
 
+    plain = tmp_path / "plain.pt"  # the shipped network without the shifts it was shipped with
+    ckpt.slim(YCBV_MODEL, plain, decode=dataclasses.replace(ckpt.load(YCBV_MODEL).config.decode, keypoint_shift_px=()))
     sets = REPO / "keypoint_sets" / "ycbv"
     frames = tmp_path / "frames"  # the gelatin box (most biased), at the real camera's range
     synthesize([sets / "009_gelatin_box.json"], frames, frames=40, seed=3,
                cfg=SynthConfig(test_fraction=0.0, scene="table", camera_distance_mm=(900.0, 1100.0)))
     out = tmp_path / "calibrated.pt"
-    result = kppaf("slim", YCBV_MODEL, "--out", out, "--calibrate-depth", frames, "--calibrate-split", "train")
+    result = kppaf("slim", plain, "--out", out, "--calibrate-depth", frames, "--calibrate-split", "train")
     assert result.returncode == 0, result.stderr
     assert "obj_id 1 (002_master_chef_can): not in the calibration frames" in result.stdout
     shifts = np.array(ckpt.load(out).config.decode.keypoint_shift_px).reshape(4, 8)  # obj_ids 1, 3, 8, 9
@@ -783,12 +787,54 @@ def test_slim_calibrates_the_depth_of_a_model_on_synthetic_frames(tmp_path):
         diag = json.loads((tmp_path / model.stem / "results.json").read_text())["diagnostics"]
         return {k: diag[k]["median_depth_ratio"] for k in ("8",)}
 
-    before, after = depth_ratios(YCBV_MODEL), depth_ratios(out)
+    before, after = depth_ratios(plain), depth_ratios(out)
     for k in before:
         assert before[k] > 1.02 and abs(after[k] - 1) < abs(before[k] - 1) and abs(after[k] - 1) < 0.03, k
 
-    few = kppaf("slim", YCBV_MODEL, "--out", tmp_path / "few.pt", "--calibrate-depth", frames,
+    few = kppaf("slim", plain, "--out", tmp_path / "few.pt", "--calibrate-depth", frames,
                 "--calibrate-split", "train", "--calibrate-frames", "4")
     assert few.returncode == 2 and "too few for a median" in few.stderr and not (tmp_path / "few.pt").exists()
-    alone = kppaf("slim", YCBV_MODEL, "--out", tmp_path / "x.pt", "--calibrate-frames", "4")
+    alone = kppaf("slim", plain, "--out", tmp_path / "x.pt", "--calibrate-frames", "4")
     assert alone.returncode == 2 and "need --calibrate-depth" in alone.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (YCB_MODELS.is_dir() and REAL_YCBV.is_dir()), reason="../shared's YCB meshes are absent")
+def test_the_shipped_model_puts_objects_at_the_right_depth_on_synthetic_validation_frames(tmp_path):
+    """Issue 25's depth-bias target: on the synthetic validation set `ycbv-val1m` (rendered here by the
+    command in docs/experiments/sim-to-real-history.md; the README reports its test half) the shipped model's
+    median depth ratio should be within 1 +/- 0.03 for every object. Its keypoint shifts (kppaf slim
+    --calibrate-depth, on other frames) bring three of the four there and the fourth to 1.05; without them
+    the objects are posed up to 11 % too far."""
+    import dataclasses
+
+    from kppaf_core.learning import checkpoint as ckpt
+
+    sets = [REPO / "keypoint_sets" / "ycbv" / f"{n}.json"
+            for n in ("002_master_chef_can", "004_sugar_box", "009_gelatin_box", "010_potted_meat_can")]
+    distractors = [REAL_YCBV / "models" / n / "textured_simple.obj" for n in (
+        "003_cracker_box", "006_mustard_bottle", "008_pudding_box", "011_banana", "025_mug", "036_wood_block",
+        "040_large_marker", "061_foam_brick")]
+    val = tmp_path / "ycbv-val1m"
+    made = kppaf("synth", "--keypoints", *sets, "--out", val, "--frames", "100", "--seed", "7",
+                 "--render.test-fraction", "0.5", "--render.repeat-fraction", "0.15", "--render.scene", "table",
+                 "--render.shadows", "--render.specular", "0", "0.5", "--render.white-balance", "0.1",
+                 "--render.motion-blur-fraction", "0.15", "--render.jpeg-fraction", "0.5",
+                 "--render.camera-distance-mm", "900", "1100", "--render.distractor-meshes", *distractors)
+    assert made.returncode == 0, made.stderr
+    plain = tmp_path / "plain.pt"  # the same network without its shifts
+    c = ckpt.load(YCBV_MODEL)
+    assert len(c.config.decode.keypoint_shift_px) == 32
+    ckpt.slim(YCBV_MODEL, plain, decode=dataclasses.replace(c.config.decode, keypoint_shift_px=()))
+
+    def depth_ratios(model: Path) -> list[float]:
+        r = kppaf("eval", "--dataset", val, "--split", "test", "--checkpoint", model, "--no-vsd",
+                  "--out", tmp_path / model.stem)
+        assert r.returncode == 0, r.stderr
+        diag = json.loads((tmp_path / model.stem / "results.json").read_text())["diagnostics"]
+        return [diag[k]["median_depth_ratio"] for k in ("1", "3", "8", "9")]
+
+    shipped, without = depth_ratios(YCBV_MODEL), depth_ratios(plain)
+    # The target holds for three objects; the potted meat can, posed on 17 instances here, stays at 1.05.
+    assert sum(abs(r - 1) <= 0.03 for r in shipped) >= 3 and all(abs(r - 1) <= 0.05 for r in shipped), shipped
+    assert max(without) > 1.06 and max(abs(r - 1) for r in shipped) < max(abs(r - 1) for r in without) / 2
