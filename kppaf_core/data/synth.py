@@ -173,11 +173,16 @@ def _load_targets(keypoint_files: Sequence[Path]) -> list[_Target]:
     return targets
 
 
-def _texture_sha256(mesh: Any) -> str | None:
+def _texture_pixels(mesh: Any) -> np.ndarray | None:
+    """A textured mesh's texture image as (H, W, 3) uint8 RGB; None without one."""
     image = getattr(getattr(mesh.visual, "material", None), "image", None)
-    if image is None:
+    return None if image is None else np.asarray(image.convert("RGB"))
+
+
+def _texture_sha256(mesh: Any) -> str | None:
+    pixels = _texture_pixels(mesh)
+    if pixels is None:
         return None
-    pixels = np.asarray(image.convert("RGB"))
     return hashlib.sha256(f"{pixels.shape}".encode() + pixels.tobytes()).hexdigest()
 
 
@@ -559,10 +564,9 @@ def _target_textures(targets: tuple[_Target, ...]) -> tuple[np.ndarray, ...]:
 
     out = []
     for t in targets:
-        image = getattr(getattr(t.mesh.visual, "material", None), "image", None)
-        if image is None:
+        pixels = _texture_pixels(t.mesh)
+        if pixels is None:
             continue
-        pixels = np.asarray(image.convert("RGB"))
         scale = _TEXTURE_SIDE / max(pixels.shape[:2])
         if scale < 1:
             pixels = cv2.resize(pixels, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -605,14 +609,9 @@ def _colour_distractors(rng: np.random.Generator, cfg: SynthConfig, rgb: np.ndar
         sel = ids == j
         if not sel.any():
             continue
-        if hard:
+        if hard or textured:
             x0, y0, bw, bh = mask_bbox(sel)
-            pattern = _texture_cut(rng, textures, bh, bw)
-            ys, xs = np.nonzero(sel)
-            out[ys, xs] *= pattern[ys - y0, xs - x0] / 255
-        elif textured:
-            x0, y0, bw, bh = mask_bbox(sel)
-            pattern = _procedural(rng, bh, bw)  # (bh, bw, 3)
+            pattern = _texture_cut(rng, textures, bh, bw) if hard else _procedural(rng, bh, bw)  # (bh, bw, 3)
             ys, xs = np.nonzero(sel)
             out[ys, xs] *= pattern[ys - y0, xs - x0] / 255
         else:

@@ -366,8 +366,9 @@ def evaluate_frames(predictor, frames: Sequence, dataset, *, convention: Convent
     # A model of more objects than the dataset has (e.g. calibrated on frames of one of them) is scored on
     # the dataset's own: an object it has no model of, and that no frame shows, has nothing to score.
     listed = set(dataset.obj_ids())
-    obj_ids = [o.obj_id for o in predictor.objects
-               if o.obj_id in listed or any(i.obj_id == o.obj_id for f in frames for i in f.instances)]
+    if any(o.obj_id not in listed for o in predictor.objects):
+        listed |= {i.obj_id for f in frames for i in f.instances}
+    obj_ids = [o.obj_id for o in predictor.objects if o.obj_id in listed]
     models = object_models(dataset, obj_ids, convention=convention, renderable=vsd,
                            specs={o.obj_id: o for o in predictor.objects})
 
